@@ -1,0 +1,129 @@
+"""The chunking-policy protocol: what TAS and every executor need from a frozen base policy.
+
+Anything with these five members works as a base, whether it is one of ours or a user's own::
+
+    class MyPolicy:
+        obs_horizon = 2          # c: how many past observations predict_chunk reads
+        horizon = 16             # l: actions per chunk
+        action_dim = 2
+        is_stochastic = False    # True if two calls on the same input may differ
+
+        def predict_chunk(self, obs_history):
+            # obs_history: [B, c, *obs_shape], oldest first (numpy or torch)
+            # return:      [B, l, action_dim] numpy, env action units, index 0 = current step
+            ...
+
+Optional members: ``action_normalizer`` (a :class:`MinMaxNormalizer`; TAS then measures
+candidates and coherence in its normalized units) and ``encode(obs_history) -> [B, F]`` features
+(TAS then gives the selector those instead of raw observations, e.g. for images).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+import torch
+
+__all__ = [
+    "ChunkingPolicy",
+    "MinMaxNormalizer",
+    "as_numpy",
+    "check_chunk",
+    "check_chunking_policy",
+]
+
+
+@runtime_checkable
+class ChunkingPolicy(Protocol):
+    """A frozen policy predicting ``horizon`` future actions from ``obs_horizon`` observations."""
+
+    obs_horizon: int
+    horizon: int
+    action_dim: int
+    is_stochastic: bool
+
+    def predict_chunk(self, obs_history: Any) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class MinMaxNormalizer:
+    """Affine map of each dimension from ``[low, high]`` to ``[-1, 1]`` (and back).
+
+    Dimensions with ``high == low`` map to 0 and back to ``low``.
+    """
+
+    low: np.ndarray
+    high: np.ndarray
+
+    def __post_init__(self) -> None:
+        low = np.asarray(self.low, dtype=np.float32)
+        high = np.asarray(self.high, dtype=np.float32)
+        if low.shape != high.shape:
+            raise ValueError(f"low {low.shape} and high {high.shape} must have the same shape")
+        if np.any(high < low) or not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
+            raise ValueError("normalizer bounds must be finite with high >= low")
+        object.__setattr__(self, "low", low)
+        object.__setattr__(self, "high", high)
+
+    @classmethod
+    def fit(cls, data: np.ndarray) -> MinMaxNormalizer:
+        """Bounds from data of shape ``[N, *shape]``."""
+        data = np.asarray(data, dtype=np.float32)
+        return cls(data.min(axis=0), data.max(axis=0))
+
+    @property
+    def scale(self) -> np.ndarray:
+        span = self.high - self.low
+        return np.where(span > 0, 2.0 / np.where(span > 0, span, 1.0), 0.0).astype(np.float32)
+
+    def normalize(self, x: np.ndarray) -> np.ndarray:
+        return ((np.asarray(x, dtype=np.float32) - self.low) * self.scale - 1.0).astype(
+            np.float32
+        ) * (self.scale > 0)
+
+    def unnormalize(self, y: np.ndarray) -> np.ndarray:
+        span = self.high - self.low
+        return ((np.asarray(y, dtype=np.float32) + 1.0) * 0.5 * span + self.low).astype(np.float32)
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {"low": self.low, "high": self.high}
+
+
+def as_numpy(x: Any) -> np.ndarray:
+    """A numpy view of a numpy array, torch tensor or nested sequence."""
+    if isinstance(x, torch.Tensor):
+        return x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+def check_chunk(chunk: Any, batch: int, horizon: int, action_dim: int) -> np.ndarray:
+    """Validate a ``predict_chunk`` result: shape ``[batch, horizon, action_dim]``, finite."""
+    chunk = as_numpy(chunk)
+    expected = (batch, horizon, action_dim)
+    if chunk.shape != expected:
+        raise ValueError(f"predict_chunk returned shape {chunk.shape}, expected {expected} "
+                         "([batch, horizon, action_dim])")
+    if not np.all(np.isfinite(chunk)):
+        raise ValueError("predict_chunk returned NaN or infinite actions")
+    return chunk.astype(np.float32, copy=False)
+
+
+def check_chunking_policy(policy: Any) -> None:
+    """Raise ``TypeError``/``ValueError`` naming what a would-be base policy lacks."""
+    missing = [
+        name
+        for name in ("obs_horizon", "horizon", "action_dim", "is_stochastic", "predict_chunk")
+        if not hasattr(policy, name)
+    ]
+    if missing:
+        raise TypeError(f"{type(policy).__name__} is not a chunking policy: it lacks {missing} "
+                        "(see tas_sb3.chunking.ChunkingPolicy)")
+    for name in ("obs_horizon", "horizon", "action_dim"):
+        value = getattr(policy, name)
+        if not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{type(policy).__name__}.{name} "
+                             f"must be a positive int, got {value!r}")
+    if not callable(policy.predict_chunk):
+        raise TypeError(f"{type(policy).__name__}.predict_chunk must be callable")

@@ -1,0 +1,1 @@
+"""CLI subcommands, one module each (see tas_sb3.cli)."""

@@ -1,0 +1,1 @@
+"""Environments shipped with tas-sb3, registered with gymnasium on ``import tas_sb3``."""
