@@ -1,0 +1,413 @@
+"""Selector policies for TAS: SB3 actor-critic policies over a :class:`TASWrapper` observation.
+
+* :class:`TASPolicy` — the implicit space-aware selector of the paper (§IV-A): a state encoder
+  ``φ(s_t, A_t)`` gives a query, an action encoder ``ψ(a_i)`` a key per candidate, and
+  ``P(a_i) ∝ exp(cos(q, k_i) / τ)``.
+* :class:`ImplicitMLPSelectorPolicy` — an MLP scores ``[s_t; A_t; a_i]`` per candidate (§V-C).
+* :class:`ExplicitMLPSelectorPolicy` — an MLP maps ``[s_t; A_t]`` to ``k`` logits (§V-C).
+
+All of them give masked candidates zero probability and take the same inputs: the flat
+``"obs"``, the candidates in a :class:`CandidateFrame`, the mask and, when the observation has
+``"prev_index"``, the previous selection. With ``"prev_index"`` the per-candidate networks
+(``ψ`` and the implicit MLP) also see a flag on the candidate that continues the previous
+selection's chunk (the SAME choice), so holding on to a chunk is one learnable direction.
+``import tas_sb3`` registers the names for ``PPO``, ``A2C`` and sb3-contrib's ``MaskablePPO``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import partial
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from sb3_contrib import MaskablePPO
+from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
+from stable_baselines3 import A2C, PPO
+from stable_baselines3.common.distributions import Distribution
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+from torch.nn import functional as F
+
+__all__ = [
+    "CandidateFrame",
+    "CosineSelector",
+    "ExplicitMLPSelector",
+    "ExplicitMLPSelectorPolicy",
+    "ImplicitMLPSelector",
+    "ImplicitMLPSelectorPolicy",
+    "MaskableExplicitMLPSelectorPolicy",
+    "MaskableImplicitMLPSelectorPolicy",
+    "MaskableTASPolicy",
+    "SelectorInputs",
+    "TASPolicy",
+    "register_policies",
+]
+
+MASKED_LOGIT = -1e8
+"""Logit of a masked candidate: large and finite, so entropies stay finite (as sb3-contrib)."""
+
+
+@dataclass(frozen=True)
+class CandidateFrame:
+    """How candidates enter the selector's networks: ``x_i = (a_i − r(s)) / scale``.
+
+    Absolute candidates differ by little next to their range and give nearly identical keys;
+    offsets from where the agent is, at the scale of one step's motion, differ (see
+    ``DESIGN.md``, "What a quick prototype taught us"). Build one with :meth:`for_base`.
+
+    :param reference_indices: positions in the flat ``"obs"`` vector of the reference ``r(s)``,
+        one per action dimension (e.g. the agent's x and y); None: no reference, only scaling
+    :param scale: divisor in the candidates' units, one value or one per action dimension
+    :param reference_low: with ``reference_high``, bounds of the base's ``MinMaxNormalizer``
+        that map the reference (env units) into the candidates' normalized units; None when the
+        candidates are in env units
+    :param reference_high: see ``reference_low``
+    """
+
+    reference_indices: tuple[int, ...] | None = None
+    scale: float | tuple[float, ...] = 1.0
+    reference_low: tuple[float, ...] | None = None
+    reference_high: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if np.any(np.asarray(self.scale) <= 0):
+            raise ValueError(f"scale must be > 0, got {self.scale}")
+        if (self.reference_low is None) != (self.reference_high is None):
+            raise ValueError("give both reference_low and reference_high, or neither")
+        if self.reference_low is not None and self.reference_indices is None:
+            raise ValueError("reference bounds without reference_indices")
+
+    @classmethod
+    def for_base(cls, base: Any, reference_indices: Sequence[int] | None,
+                 scale: float | Sequence[float]) -> CandidateFrame:
+        """The frame for candidates of ``base`` as TAS observes them.
+
+        :param base: the chunking policy the wrapper uses
+        :param reference_indices: see the class; the reference is read in env action units
+        :param scale: divisor in **env** action units (e.g. 25 px), converted here to the
+            normalized units when the base has an ``action_normalizer``
+        """
+        indices = None if reference_indices is None else tuple(int(i) for i in reference_indices)
+        scale = np.broadcast_to(np.asarray(scale, dtype=np.float64), (base.action_dim,))
+        normalizer = getattr(base, "action_normalizer", None)
+        if normalizer is None:
+            return cls(indices, tuple(scale.tolist()))
+        norm_scale = tuple(np.where(normalizer.scale > 0, scale * normalizer.scale, 1.0).tolist())
+        if indices is None:
+            return cls(None, norm_scale)
+        return cls(indices, norm_scale, tuple(normalizer.low.tolist()),
+                   tuple(normalizer.high.tolist()))
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Sizes of a TAS observation, and where its parts lie in the flat selector input."""
+
+    obs_dim: int
+    k: int
+    action_dim: int
+    has_prev: bool
+
+    @classmethod
+    def from_space(cls, space: spaces.Space) -> _Layout:
+        if not isinstance(space, spaces.Dict) or not {"obs", "candidates", "mask"} <= set(space):
+            raise TypeError(f"selector policies need a TAS observation (a Dict with 'obs', "
+                            f"'candidates' and 'mask'; see TASWrapper), got {space}")
+        k, action_dim = space["candidates"].shape
+        return cls(int(np.prod(space["obs"].shape)), k, action_dim, "prev_index" in space.spaces)
+
+    @property
+    def features_dim(self) -> int:
+        return self.obs_dim + self.k * self.action_dim + self.k * (2 if self.has_prev else 1)
+
+    @property
+    def candidate_dim(self) -> int:
+        """Size of one candidate's input to a per-candidate network (action + SAME flag)."""
+        return self.action_dim + int(self.has_prev)
+
+    def split(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-candidate inputs ``[B, k, candidate_dim]`` and validity ``[B, k]`` bool."""
+        start = self.obs_dim
+        cands = features[:, start:start + self.k * self.action_dim]
+        cands = cands.reshape(-1, self.k, self.action_dim)
+        start += self.k * self.action_dim
+        valid = features[:, start:start + self.k] > 0.5
+        if self.has_prev:
+            prev = features[:, start + self.k:start + 2 * self.k]
+            # Previous index j makes j+1 the SAME candidate; after j = k-1 none is.
+            same = F.pad(prev[:, :-1], (1, 0))
+            cands = torch.cat([cands, same.unsqueeze(-1)], dim=-1)
+        return cands, valid
+
+
+class SelectorInputs(BaseFeaturesExtractor):
+    """Flat selector input ``[obs | candidates in the frame | mask | prev_index]``.
+
+    :param observation_space: a TAS observation space
+    :param candidate_frame: how candidates are presented; None: as observed
+    """
+
+    def __init__(self, observation_space: spaces.Dict,
+                 candidate_frame: CandidateFrame | None = None) -> None:
+        layout = _Layout.from_space(observation_space)
+        super().__init__(observation_space, layout.features_dim)
+        self.layout = layout
+        frame = candidate_frame or CandidateFrame()
+        self.register_buffer("scale", torch.as_tensor(np.broadcast_to(
+            np.asarray(frame.scale, dtype=np.float32), (layout.action_dim,)).copy()))
+        self.reference_indices = frame.reference_indices
+        if self.reference_indices is not None and (
+                len(self.reference_indices) != layout.action_dim
+                or not all(0 <= i < layout.obs_dim for i in self.reference_indices)):
+                raise ValueError(f"reference_indices {self.reference_indices} must name "
+                                 f"{layout.action_dim} positions of the {layout.obs_dim}-D obs")
+        self.normalize_reference = frame.reference_low is not None
+        if self.normalize_reference:
+            low = np.asarray(frame.reference_low, dtype=np.float32)
+            span = np.asarray(frame.reference_high, dtype=np.float32) - low
+            self.register_buffer("reference_low", torch.as_tensor(low))
+            self.register_buffer("reference_gain", torch.as_tensor(
+                np.where(span > 0, 2.0 / np.where(span > 0, span, 1.0), 0.0).astype(np.float32)))
+
+    def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
+        obs = observations["obs"].flatten(1).float()
+        mask = observations["mask"].float()
+        cands = observations["candidates"].float()
+        if self.reference_indices is not None:
+            ref = obs[:, list(self.reference_indices)]
+            if self.normalize_reference:
+                # Same map as MinMaxNormalizer.normalize, so offsets are in candidate units.
+                gain = self.reference_gain
+                ref = ((ref - self.reference_low) * gain - 1.0) * (gain > 0)
+            cands = cands - ref.unsqueeze(1)
+        cands = cands / self.scale * mask.unsqueeze(-1)
+        parts = [obs, cands.flatten(1), mask]
+        if self.layout.has_prev:
+            parts.append(observations["prev_index"].float())
+        return torch.cat(parts, dim=1)
+
+
+def _mlp(in_dim: int, hidden: Sequence[int], activation: type[nn.Module], out_dim: int
+         ) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for width in hidden:
+        layers += [nn.Linear(in_dim, width), activation()]
+        in_dim = width
+    layers.append(nn.Linear(in_dim, out_dim))
+    return nn.Sequential(*layers)
+
+
+class CosineSelector(nn.Module):
+    """Implicit space-aware selector: ``cos(φ(s, A), ψ(a_i)) / τ``.
+
+    :param layout: observation layout
+    :param hidden: hidden widths of ``φ`` and ``ψ``
+    :param activation: activation class
+    :param embed_dim: size of the query and key embeddings
+    :param temperature: τ; cosine scores lie in [-1, 1], so logits in ``[-1/τ, 1/τ]``
+    """
+
+    def __init__(self, layout: _Layout, hidden: Sequence[int], activation: type[nn.Module],
+                 embed_dim: int = 64, temperature: float = 0.1) -> None:
+        super().__init__()
+        if not temperature > 0:
+            raise ValueError(f"temperature must be > 0, got {temperature}")
+        self.temperature = temperature
+        self.state_encoder = _mlp(layout.features_dim, hidden, activation, embed_dim)
+        self.action_encoder = _mlp(layout.candidate_dim, hidden, activation, embed_dim)
+
+    def forward(self, features: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+        query = F.normalize(self.state_encoder(features), dim=-1)
+        keys = F.normalize(self.action_encoder(candidates), dim=-1)
+        return torch.einsum("bd,bkd->bk", query, keys) / self.temperature
+
+
+class ImplicitMLPSelector(nn.Module):
+    """One MLP scoring ``[s; A; a_i]`` for each candidate.
+
+    :param layout: observation layout
+    :param hidden: hidden widths
+    :param activation: activation class
+    """
+
+    def __init__(self, layout: _Layout, hidden: Sequence[int],
+                 activation: type[nn.Module]) -> None:
+        super().__init__()
+        self.scorer = _mlp(layout.features_dim + layout.candidate_dim, hidden, activation, 1)
+
+    def forward(self, features: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+        context = features.unsqueeze(1).expand(-1, candidates.shape[1], -1)
+        return self.scorer(torch.cat([context, candidates], dim=-1)).squeeze(-1)
+
+
+class ExplicitMLPSelector(nn.Module):
+    """One MLP from ``[s; A]`` to ``k`` logits.
+
+    :param layout: observation layout
+    :param hidden: hidden widths
+    :param activation: activation class
+    """
+
+    def __init__(self, layout: _Layout, hidden: Sequence[int],
+                 activation: type[nn.Module]) -> None:
+        super().__init__()
+        self.net = _mlp(layout.features_dim, hidden, activation, layout.k)
+
+    def forward(self, features: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+        return self.net(features)
+
+
+class _SelectorHooks:
+    """The SB3 policy hooks shared by every selector; mixed into ``ActorCriticPolicy`` and
+    sb3-contrib's ``MaskableActorCriticPolicy``.
+
+    ``net_arch`` keeps SB3's meaning: ``pi`` sizes the selector's networks, ``vf`` the value
+    MLP (on the same flat input). Only :class:`CosineSelector` takes ``selector_kwargs``
+    (``embed_dim``, ``temperature``).
+    """
+
+    selector_class: ClassVar[type[nn.Module]]
+    observation_space: spaces.Space
+    action_space: spaces.Space
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Schedule,
+        *args: Any,
+        candidate_frame: CandidateFrame | None = None,
+        selector_kwargs: dict[str, Any] | None = None,
+        **kwargs: Any,
+    ) -> None:
+        if "features_extractor_class" in kwargs or "features_extractor_kwargs" in kwargs:
+            raise TypeError(f"{type(self).__name__} builds its inputs itself; shape them with "
+                            "candidate_frame instead of features_extractor_class/_kwargs")
+        layout = _Layout.from_space(observation_space)
+        if not isinstance(action_space, spaces.Discrete) or action_space.n != layout.k:
+            raise TypeError(f"selector policies choose among {layout.k} candidates: the action "
+                            f"space must be Discrete({layout.k}), got {action_space}")
+        self.layout = layout
+        self.candidate_frame = candidate_frame
+        self.selector_kwargs = dict(selector_kwargs or {})
+        super().__init__(  # type: ignore[call-arg]
+            observation_space, action_space, lr_schedule, *args,
+            features_extractor_class=SelectorInputs,
+            features_extractor_kwargs={"candidate_frame": candidate_frame}, **kwargs)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        arch = self.net_arch
+        pi, vf = (arch.get("pi", []), arch.get("vf", [])) if isinstance(arch, dict) else (arch,
+                                                                                         arch)
+        self.selector = self.selector_class(self.layout, pi, self.activation_fn,
+                                            **self.selector_kwargs)
+        self.value_net = _mlp(self.layout.features_dim, vf, self.activation_fn, 1)
+        if self.ortho_init:
+            for net, out_gain in ((self.selector, 0.01), (self.value_net, 1.0)):
+                net.apply(partial(self.init_weights, gain=np.sqrt(2)))
+                # Small output weights start the MLP selectors near uniform, as SB3 does.
+                self.init_weights(_last(net), gain=out_gain)
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1),
+                                              **self.optimizer_kwargs)
+
+    def _features(self, obs: PyTorchObs) -> tuple[torch.Tensor, torch.Tensor]:
+        features = self.extract_features(obs)
+        return features if isinstance(features, tuple) else (features, features)
+
+    def _distribution(self, pi_features: torch.Tensor,
+                      action_masks: np.ndarray | torch.Tensor | None = None) -> Distribution:
+        candidates, valid = self.layout.split(pi_features)
+        logits = self.selector(pi_features, candidates).masked_fill(~valid, MASKED_LOGIT)
+        dist = self.action_dist.proba_distribution(action_logits=logits)
+        if action_masks is not None:
+            dist.apply_masking(action_masks)
+        return dist
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = False,
+                action_masks: np.ndarray | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        pi_features, vf_features = self._features(obs)
+        dist = self._distribution(pi_features, action_masks)
+        actions = dist.get_actions(deterministic=deterministic)
+        return actions, self.value_net(vf_features), dist.log_prob(actions)
+
+    def evaluate_actions(self, obs: PyTorchObs, actions: torch.Tensor,
+                         action_masks: torch.Tensor | None = None
+                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        pi_features, vf_features = self._features(obs)
+        dist = self._distribution(pi_features, action_masks)
+        return self.value_net(vf_features), dist.log_prob(actions), dist.entropy()
+
+    def get_distribution(self, obs: PyTorchObs,
+                         action_masks: np.ndarray | None = None) -> Distribution:
+        return self._distribution(self._features(obs)[0], action_masks)
+
+    def predict_values(self, obs: PyTorchObs) -> torch.Tensor:
+        return self.value_net(self._features(obs)[1])
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()  # type: ignore[misc]
+        del data["features_extractor_class"], data["features_extractor_kwargs"]
+        data.update(candidate_frame=self.candidate_frame, selector_kwargs=self.selector_kwargs)
+        return data
+
+
+def _last(module: nn.Module) -> nn.Module:
+    """The output layer of a selector (its last ``nn.Linear``)."""
+    return [m for m in module.modules() if isinstance(m, nn.Linear)][-1]
+
+
+class TASPolicy(_SelectorHooks, ActorCriticPolicy):
+    """Implicit space-aware selector (:class:`CosineSelector`); deterministic = argmax."""
+
+    selector_class = CosineSelector
+
+
+class ImplicitMLPSelectorPolicy(_SelectorHooks, ActorCriticPolicy):
+    """Selector scoring ``[s; A; a_i]`` per candidate (:class:`ImplicitMLPSelector`)."""
+
+    selector_class = ImplicitMLPSelector
+
+
+class ExplicitMLPSelectorPolicy(_SelectorHooks, ActorCriticPolicy):
+    """Selector mapping ``[s; A]`` to ``k`` logits (:class:`ExplicitMLPSelector`)."""
+
+    selector_class = ExplicitMLPSelector
+
+
+class MaskableTASPolicy(_SelectorHooks, MaskableActorCriticPolicy):
+    """:class:`TASPolicy` for sb3-contrib's ``MaskablePPO``."""
+
+    selector_class = CosineSelector
+
+
+class MaskableImplicitMLPSelectorPolicy(_SelectorHooks, MaskableActorCriticPolicy):
+    """:class:`ImplicitMLPSelectorPolicy` for sb3-contrib's ``MaskablePPO``."""
+
+    selector_class = ImplicitMLPSelector
+
+
+class MaskableExplicitMLPSelectorPolicy(_SelectorHooks, MaskableActorCriticPolicy):
+    """:class:`ExplicitMLPSelectorPolicy` for sb3-contrib's ``MaskablePPO``."""
+
+    selector_class = ExplicitMLPSelector
+
+
+def register_policies() -> None:
+    """Make ``"TASPolicy"``, ``"ImplicitMLPSelectorPolicy"`` and ``"ExplicitMLPSelectorPolicy"``
+    valid policy names of ``PPO``, ``A2C`` and ``MaskablePPO``."""
+    plain = {cls.__name__: cls for cls in (TASPolicy, ImplicitMLPSelectorPolicy,
+                                           ExplicitMLPSelectorPolicy)}
+    for algo in (PPO, A2C):
+        algo.policy_aliases.update(plain)
+    MaskablePPO.policy_aliases.update({
+        "TASPolicy": MaskableTASPolicy,
+        "ImplicitMLPSelectorPolicy": MaskableImplicitMLPSelectorPolicy,
+        "ExplicitMLPSelectorPolicy": MaskableExplicitMLPSelectorPolicy,
+    })

@@ -1,0 +1,151 @@
+"""Selector policies: masking, learning a toy task, save/load, aliases and input frames."""
+
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+from sb3_contrib import MaskablePPO
+from stable_baselines3 import A2C, PPO
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+import tas_sb3  # noqa: F401  (policy aliases)
+from tas_sb3 import (
+    CandidateFrame,
+    ExplicitMLPSelectorPolicy,
+    ImplicitMLPSelectorPolicy,
+    MinMaxNormalizer,
+    TASPolicy,
+    TASVecEnvWrapper,
+    TASWrapper,
+)
+from tas_sb3.envs.toy import ChunkPositionEnv, StepStampChunkPolicy
+from tas_sb3.tas.policies import MaskableTASPolicy, SelectorInputs
+
+K = 6
+POLICIES = ["TASPolicy", "ImplicitMLPSelectorPolicy", "ExplicitMLPSelectorPolicy"]
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def make_venv(n_envs: int = 8) -> TASVecEnvWrapper:
+    return TASVecEnvWrapper(DummyVecEnv([ChunkPositionEnv] * n_envs),
+                            StepStampChunkPolicy(horizon=10), k=K)
+
+
+def test_aliases():
+    assert PPO.policy_aliases["TASPolicy"] is TASPolicy
+    assert A2C.policy_aliases["ImplicitMLPSelectorPolicy"] is ImplicitMLPSelectorPolicy
+    assert PPO.policy_aliases["ExplicitMLPSelectorPolicy"] is ExplicitMLPSelectorPolicy
+    assert MaskablePPO.policy_aliases["TASPolicy"] is MaskableTASPolicy
+
+
+@pytest.mark.parametrize("name", POLICIES)
+def test_masked_candidates_get_zero_probability(name):
+    venv = make_venv(2)
+    model = PPO(name, venv, n_steps=8, batch_size=16, seed=0)
+    obs = venv.reset()  # only candidate 0 exists
+    venv.step(np.array([0, 0]))
+    obs, *_ = venv.step(np.array([1, 0]))  # now 0..2 exist
+    obs_t, _ = model.policy.obs_to_tensor(obs)
+    probs = model.policy.get_distribution(obs_t).distribution.probs
+    assert torch.all(probs[:, 3:] == 0) and torch.allclose(probs.sum(1), torch.ones(2))
+    actions, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(actions, probs.argmax(1).numpy())
+    values, _, entropy = model.policy.evaluate_actions(obs_t, torch.tensor([0, 2]))
+    assert values.shape == (2, 1) and torch.all(torch.isfinite(entropy))
+    model.learn(16)  # one update through the hooks
+
+
+def test_ppo_tas_policy_learns_the_rewarded_index():
+    venv = make_venv()
+    model = PPO("TASPolicy", venv, n_steps=32, batch_size=64, n_epochs=4, learning_rate=3e-3,
+                seed=1).learn(8_000)
+    obs = venv.reset()
+    correct = valid = 0
+    for _ in range(100):
+        actions, _ = model.predict(obs, deterministic=True)
+        target_valid = obs["mask"][:, 3] > 0  # ChunkPositionEnv rewards index 3, valid from t=3
+        obs, _, _, infos = venv.step(actions)
+        executed = np.array([info["tas_index"] for info in infos])
+        correct += np.sum((executed == 3) & target_valid)
+        valid += target_valid.sum()
+    assert correct / valid > 0.9
+
+
+def test_save_load_round_trip(tmp_path):
+    base = StepStampChunkPolicy(horizon=10,
+                                action_normalizer=MinMaxNormalizer(np.zeros(2), np.array([20, 9])))
+    venv = TASVecEnvWrapper(DummyVecEnv([ChunkPositionEnv] * 2), base, k=K)
+    frame = venv.candidate_frame((0, 1), scale=2.0)
+    kwargs = {"candidate_frame": frame, "selector_kwargs": {"temperature": 0.2, "embed_dim": 16},
+              "net_arch": {"pi": [32], "vf": [16]}}
+    model = PPO("TASPolicy", venv, n_steps=8, batch_size=16, policy_kwargs=kwargs, seed=0)
+    model.learn(16)
+    model.save(tmp_path / "tas")
+    loaded = PPO.load(tmp_path / "tas", env=venv)
+    assert isinstance(loaded.policy, TASPolicy)
+    assert loaded.policy.candidate_frame == frame
+    assert loaded.policy.selector.temperature == 0.2
+    obs = venv.reset()
+    for _ in range(5):
+        obs_t, _ = model.policy.obs_to_tensor(obs)
+        torch.testing.assert_close(model.policy.get_distribution(obs_t).distribution.probs,
+                                   loaded.policy.get_distribution(obs_t).distribution.probs)
+        obs, *_ = venv.step(model.predict(obs)[0])
+
+
+def test_maskable_ppo_with_selector_and_stock_policies():
+    MaskablePPO("TASPolicy", make_venv(2), n_steps=16, batch_size=16, seed=0).learn(32)
+    env = TASWrapper(ChunkPositionEnv(), StepStampChunkPolicy(), k=4)
+    MaskablePPO("MultiInputPolicy", env, n_steps=16, batch_size=16, seed=0).learn(32)
+
+
+def test_a2c():
+    A2C("ImplicitMLPSelectorPolicy", make_venv(2), n_steps=4, seed=0).learn(16)
+
+
+def test_candidate_frame_offsets_from_a_normalized_reference():
+    # Candidates in normalized units of [0, 10]; the reference, obs[2] and obs[0], in env units.
+    base = StepStampChunkPolicy(action_normalizer=MinMaxNormalizer(np.zeros(2), np.full(2, 10.)))
+    frame = CandidateFrame.for_base(base, reference_indices=(2, 0), scale=2.5)
+    assert frame.scale == pytest.approx((0.5, 0.5))
+    space = spaces.Dict({"obs": spaces.Box(-1, 1, (3,)), "candidates": spaces.Box(-1, 1, (2, 2)),
+                         "mask": spaces.Box(0, 1, (2,))})
+    inputs = SelectorInputs(space, frame)
+    obs = {"obs": torch.tensor([[5.0, 0.0, 7.5]]),            # reference [7.5, 5] -> [0.5, 0]
+           "candidates": torch.tensor([[[1.0, -1.0], [9.0, 9.0]]]),
+           "mask": torch.tensor([[1.0, 0.0]])}
+    np.testing.assert_allclose(inputs(obs)[0].numpy(), [5, 0, 7.5, 1, -2, 0, 0, 1, 0])
+
+
+def test_same_flag_follows_the_previous_index():
+    venv = make_venv(1)
+    model = PPO("TASPolicy", venv, n_steps=8, batch_size=8, seed=0)
+    venv.reset()
+    obs, *_ = venv.step(np.array([0]))
+    obs, *_ = venv.step(np.array([1]))
+    obs_t, _ = model.policy.obs_to_tensor(obs)
+    cands, valid = model.policy.layout.split(model.policy.extract_features(obs_t))
+    assert cands.shape == (1, K, 3) and cands[0, :, 2].tolist() == [0, 0, 1, 0, 0, 0]
+    assert valid[0].tolist() == [True, True, True, False, False, False]
+
+
+def test_bad_arguments():
+    venv = make_venv(1)
+    with pytest.raises(TypeError, match="TAS observation"):
+        PPO("TASPolicy", DummyVecEnv([ChunkPositionEnv]))
+    with pytest.raises(TypeError, match="candidate_frame"):
+        PPO("TASPolicy", venv, policy_kwargs={"features_extractor_kwargs": {}})
+    with pytest.raises(ValueError, match="temperature"):
+        PPO("TASPolicy", venv, policy_kwargs={"selector_kwargs": {"temperature": 0.0}})
+    with pytest.raises(ValueError, match="reference_indices"):
+        PPO("TASPolicy", venv,
+            policy_kwargs={"candidate_frame": CandidateFrame(reference_indices=(0,))})
+    with pytest.raises(ValueError, match="scale"):
+        CandidateFrame(scale=0.0)
