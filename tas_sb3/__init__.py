@@ -1,12 +1,30 @@
 """tas-sb3: Temporal Action Selection for action-chunking policies, on Stable-Baselines3.
 
-Importing the package registers its environments with gymnasium (``tas_sb3/PushT-v0``, ...).
+Importing the package registers its environments with gymnasium (``tas_sb3/PushT-v0``, ...)
+and the selector policy names (``PPO("TASPolicy", env)``).
 """
 
 from tas_sb3 import envs as _envs  # noqa: F401  (gymnasium registrations)
-from tas_sb3.chunking import ChunkingPolicy, MinMaxNormalizer
+from tas_sb3.chunking import ChunkingPolicy, MinMaxNormalizer, load_chunking_policy
 from tas_sb3.data import ReplayBuffer, load_pusht_demos
+from tas_sb3.tas import (
+    CandidateCache,
+    CandidateFrame,
+    ExplicitMLPSelectorPolicy,
+    ImplicitMLPSelectorPolicy,
+    TASPolicy,
+    TASVecEnvWrapper,
+    TASWrapper,
+    register_policies,
+)
+from tas_sb3.tas.agent import TASAgent, load_selector
 
 __version__ = "0.1.0"
 
-__all__ = ["ChunkingPolicy", "MinMaxNormalizer", "ReplayBuffer", "__version__", "load_pusht_demos"]
+# "TASPolicy" & co. as policy names of PPO, A2C and MaskablePPO, as the envs are registered.
+register_policies()
+
+__all__ = ["CandidateCache", "CandidateFrame", "ChunkingPolicy", "ExplicitMLPSelectorPolicy",
+           "ImplicitMLPSelectorPolicy", "MinMaxNormalizer", "ReplayBuffer", "TASAgent",
+           "TASPolicy", "TASVecEnvWrapper", "TASWrapper", "__version__", "load_chunking_policy",
+           "load_pusht_demos", "load_selector", "register_policies"]

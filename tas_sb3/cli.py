@@ -10,7 +10,12 @@ import argparse
 import importlib
 import sys
 
-_COMMANDS: tuple[str, ...] = ()
+_COMMANDS: tuple[str, ...] = (
+    "tas_sb3.commands.bc",
+    "tas_sb3.commands.eval",
+    "tas_sb3.commands.replay",
+    "tas_sb3.commands.train",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,80 @@
+"""Latency of ``predict_chunk`` (batch 1 and 256) and peak memory of BC training, per architecture.
+
+    .venv/bin/python benchmarks/bench_chunking.py [--archs mlp cvae] [--threads 1]
+
+Each architecture uses its default (paper) config on PushT keypoints (obs 20, c = 2). The
+latency is the median wall time of one call (numpy in, numpy out). The BC memory is the peak
+resident set size of a fresh process that loads the demonstrations and trains ``--bc-steps``
+steps at batch 256.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+
+import numpy as np
+import torch
+
+from tas_sb3.chunking import ARCHITECTURES, MinMaxNormalizer
+
+_BC_CHILD = """
+import resource, sys, tempfile, torch
+from tas_sb3.chunking import ARCHITECTURES, MinMaxNormalizer
+from tas_sb3.chunking.bc import BCConfig, train_bc
+from tas_sb3.tasks import get_task
+from rich.console import Console
+arch, steps = sys.argv[1], int(sys.argv[2])
+demos = get_task("pusht-keypoints").load_demos()
+cls = ARCHITECTURES[arch]
+policy = cls(cls.config_class(), MinMaxNormalizer.fit(demos.obs),
+             MinMaxNormalizer.fit(demos.actions))
+cfg = BCConfig(steps=steps, eval_every=steps, checkpoint_every=steps, early_step=steps)
+with tempfile.TemporaryDirectory() as out:
+    train_bc(policy, demos.obs, demos.actions, demos.episode_ends, cfg, out,
+             console=Console(quiet=True))
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+"""
+
+
+def latency_ms(policy, batch: int, repeats: int) -> float:
+    obs = np.random.default_rng(0).uniform(0, 512, size=(batch, policy.obs_horizon, 20))
+    policy.predict_chunk(obs)  # warm-up
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        policy.predict_chunk(obs)
+        times.append(time.perf_counter() - start)
+    return 1e3 * statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--archs", nargs="+", default=sorted(ARCHITECTURES))
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--repeats", type=int, default=50)
+    parser.add_argument("--bc-steps", type=int, default=200)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    rows = []
+    for arch in args.archs:
+        cls = ARCHITECTURES[arch]
+        config = cls.config_class()
+        policy = cls(config, MinMaxNormalizer(np.zeros(20), np.full(20, 512.0)),
+                     MinMaxNormalizer(np.zeros(2), np.full(2, 512.0))).eval()
+        n_params = sum(p.numel() for p in policy.parameters())
+        child = subprocess.run([sys.executable, "-c", _BC_CHILD, arch, str(args.bc_steps)],
+                               capture_output=True, text=True, check=True)
+        rows.append({"arch": arch, "params": n_params, "horizon": config.horizon,
+                     "latency_b1_ms": round(latency_ms(policy, 1, args.repeats), 3),
+                     "latency_b256_ms": round(latency_ms(policy, 256, args.repeats), 3),
+                     "bc_peak_rss_mb": round(float(child.stdout.split()[-1]), 1)})
+        print(json.dumps(rows[-1]), flush=True)
+
+
+if __name__ == "__main__":
+    main()

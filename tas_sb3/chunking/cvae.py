@@ -1,0 +1,90 @@
+"""CVAE base (ACT's CVAE and chunking, with MLPs as encoder and decoder, as in the TAS paper).
+
+Training encodes (observations, chunk) into a Gaussian posterior over a latent ``z`` and decodes
+(observations, z) back into the chunk; loss = reconstruction + ``kl_weight`` · KL(q ‖ N(0, I)).
+At test time ``z`` is drawn from the prior, so two calls on one input may differ
+(``is_stochastic``) — which Bidirectional Decoding needs; ``sample_prior=False`` uses ``z = 0``
+as ACT does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from tas_sb3.chunking.base import MinMaxNormalizer
+from tas_sb3.chunking.nets import build_mlp, check_hidden, regression_loss
+from tas_sb3.chunking.policy import ChunkingConfig, TorchChunkingPolicy
+
+__all__ = ["CVAEConfig", "CVAEPolicy"]
+
+
+@dataclass
+class CVAEConfig(ChunkingConfig):
+    """ACT-style CVAE with MLP encoder and decoder (the TAS paper's CVAE base: l = 32)."""
+
+    hidden_dims: tuple[int, ...] = (512, 512, 512)
+    """Widths of the hidden layers of both encoder and decoder."""
+    latent_dim: int = 32
+    """Size of the latent ``z``."""
+    kl_weight: float = 10.0
+    """Weight of the KL term (ACT: 10 with an L1 reconstruction)."""
+    dropout: float = 0.1
+    """Dropout after each hidden layer."""
+    loss: str = "l1"
+    """Reconstruction loss on normalized actions: ``"l1"`` (ACT) or ``"mse"``."""
+    sample_prior: bool = True
+    """Draw ``z ~ N(0, I)`` at test time (stochastic); ``False``: ``z = 0`` (deterministic)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.hidden_dims = check_hidden(self, self.hidden_dims, self.dropout)
+        if isinstance(self.latent_dim, bool) or not isinstance(self.latent_dim, int) \
+                or self.latent_dim < 1:
+            raise ValueError(f"CVAEConfig.latent_dim must be a positive int, "
+                             f"got {self.latent_dim!r}")
+        if not self.kl_weight >= 0:
+            raise ValueError(f"CVAEConfig.kl_weight must be >= 0, got {self.kl_weight!r}")
+        if self.loss not in ("mse", "l1"):
+            raise ValueError(f"CVAEConfig.loss must be 'mse' or 'l1', got {self.loss!r}")
+
+
+class CVAEPolicy(TorchChunkingPolicy):
+    """Encoder q(z | obs, chunk), decoder p(chunk | obs, z), prior N(0, I)."""
+
+    arch = "cvae"
+    config_class = CVAEConfig
+
+    def __init__(self, config: CVAEConfig, obs_normalizer: MinMaxNormalizer,
+                 action_normalizer: MinMaxNormalizer,
+                 offset_normalizer: MinMaxNormalizer | None = None) -> None:
+        super().__init__(config, obs_normalizer, action_normalizer, offset_normalizer)
+        obs_in = config.obs_horizon * config.obs_dim
+        chunk = config.horizon * config.action_dim
+        self.encoder = build_mlp(obs_in + chunk, config.hidden_dims, 2 * config.latent_dim,
+                                 config.dropout)
+        self.decoder = build_mlp(obs_in + config.latent_dim, config.hidden_dims, chunk,
+                                 config.dropout)
+
+    @property
+    def is_stochastic(self) -> bool:
+        return self.config.sample_prior
+
+    def decode(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        out = self.decoder(torch.cat([obs.flatten(1), z], dim=1))
+        return out.view(obs.shape[0], self.horizon, self.action_dim)
+
+    def loss(self, obs: torch.Tensor, actions: torch.Tensor) -> dict[str, torch.Tensor]:
+        stats = self.encoder(torch.cat([obs.flatten(1), actions.flatten(1)], dim=1))
+        mu, logvar = stats.chunk(2, dim=1)
+        z = mu + torch.randn_like(mu) * (0.5 * logvar).exp()
+        recon = regression_loss(self.decode(obs, z), actions, self.config.loss)
+        kl = 0.5 * (mu.pow(2) + logvar.exp() - 1.0 - logvar).sum(dim=1).mean()
+        return {"loss": recon + self.config.kl_weight * kl, "recon": recon, "kl": kl}
+
+    def sample(self, obs: torch.Tensor) -> torch.Tensor:
+        z = torch.zeros(obs.shape[0], self.config.latent_dim)
+        if self.config.sample_prior:
+            z.normal_()
+        return self.decode(obs, z)

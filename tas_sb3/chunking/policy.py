@@ -1,0 +1,349 @@
+"""Our own chunking policies: a torch base class, their configs, and the checkpoint format.
+
+Every architecture is a config dataclass (validated in ``__post_init__``) plus a subclass of
+:class:`TorchChunkingPolicy` that implements two hooks:
+
+- ``loss(obs, actions) -> dict`` — the training loss on normalized windows
+  (``obs [B, c, *obs_shape]``, ``actions [B, l, action_dim]``, both in ``[-1, 1]`` units);
+  key ``"loss"`` is minimized, the others are logged.
+- ``sample(obs) -> [B, l, action_dim]`` — a normalized chunk at test time.
+
+The base class turns these into the :class:`~tas_sb3.chunking.ChunkingPolicy` protocol
+(shape checks, normalization, ``torch.inference_mode()``, numpy out) and into checkpoints.
+
+A checkpoint is a folder with two files; loading it never unpickles:
+
+- ``config.json`` — ``{"format": ..., "arch": ..., "config": {...}, "metadata": {...}}``
+- ``model.safetensors`` — the weights, plus the normalization bounds under
+  ``normalizer.obs.low`` / ``normalizer.obs.high`` / ``normalizer.action.low`` / ``...high``
+  (and ``normalizer.offset.*`` for relative actions).
+
+With ``relative_to_obs`` set (PushT: the agent's x, y), the network predicts each chunk as
+offsets from those values of the newest observation, normalized per chunk position
+(``offset_normalizer``, shape ``[l, action_dim]``): the first actions of a chunk then get the
+fine resolution that absolute targets in ``[0, 512]`` lack. ``action_normalizer`` still holds
+the bounds of absolute actions, which is what TAS measures candidates in.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+import json
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from tas_sb3.chunking.base import MinMaxNormalizer, as_numpy, check_chunk
+
+__all__ = [
+    "ARCHITECTURES",
+    "CHECKPOINT_FORMAT",
+    "ChunkingConfig",
+    "TorchChunkingPolicy",
+    "available_checkpoints",
+    "load_chunking_policy",
+]
+
+CHECKPOINT_FORMAT = "tas_sb3.chunking/1"
+CONFIG_FILE = "config.json"
+WEIGHTS_FILE = "model.safetensors"
+_NORMALIZER_PREFIX = "normalizer."
+
+#: ``arch`` name -> policy class; filled by :class:`TorchChunkingPolicy` subclasses.
+ARCHITECTURES: dict[str, type[TorchChunkingPolicy]] = {}
+
+
+def _positive_int(owner: object, name: str) -> None:
+    value = getattr(owner, name)
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{type(owner).__name__}.{name} must be a positive int, got {value!r}")
+
+
+@dataclass
+class ChunkingConfig:
+    """Fields shared by every architecture."""
+
+    obs_shape: tuple[int, ...] = (20,)
+    """Shape of one observation (PushT keypoints: 9 × 2 keypoints + agent x, y = 20)."""
+    action_dim: int = 2
+    """Size of one action."""
+    obs_horizon: int = 2
+    """c: how many past observations a prediction reads."""
+    horizon: int = 32
+    """l: actions per predicted chunk."""
+    relative_to_obs: tuple[int, ...] | None = None
+    """Indices into the flattened observation that actions are predicted relative to, one per
+    action dimension (PushT keypoints: ``(18, 19)``, the agent); ``None``: absolute actions."""
+
+    def __post_init__(self) -> None:
+        self.obs_shape = tuple(self.obs_shape)
+        if not self.obs_shape or any(
+            isinstance(d, bool) or not isinstance(d, int) or d < 1 for d in self.obs_shape
+        ):
+            raise ValueError(f"obs_shape must be a non-empty tuple of positive ints, "
+                             f"got {self.obs_shape!r}")
+        for name in ("action_dim", "obs_horizon", "horizon"):
+            _positive_int(self, name)
+        if self.relative_to_obs is not None:
+            self.relative_to_obs = tuple(self.relative_to_obs)
+            if len(self.relative_to_obs) != self.action_dim or not all(
+                    isinstance(i, int) and 0 <= i < self.obs_dim for i in self.relative_to_obs):
+                raise ValueError(f"relative_to_obs must hold action_dim={self.action_dim} "
+                                 f"indices in [0, {self.obs_dim}), got {self.relative_to_obs!r}")
+
+    @property
+    def obs_dim(self) -> int:
+        return int(np.prod(self.obs_shape))
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ChunkingConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown {cls.__name__} fields {unknown}; known: {sorted(known)}")
+        values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        return cls(**values)
+
+
+class TorchChunkingPolicy(nn.Module, abc.ABC):
+    """Base class of our chunking policies (see the module docstring for the two hooks).
+
+    :param config: the architecture's config dataclass.
+    :param obs_normalizer: bounds of one observation (shape ``obs_shape``).
+    :param action_normalizer: bounds of one action (shape ``(action_dim,)``).
+    :param offset_normalizer: with ``relative_to_obs``: bounds of the predicted offsets, shape
+        ``(horizon, action_dim)`` (default: ± the action span, until :meth:`fit_normalizers`).
+    """
+
+    arch: ClassVar[str]
+    config_class: ClassVar[type[ChunkingConfig]]
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "arch" in cls.__dict__:
+            ARCHITECTURES[cls.arch] = cls
+
+    def __init__(self, config: ChunkingConfig, obs_normalizer: MinMaxNormalizer,
+                 action_normalizer: MinMaxNormalizer,
+                 offset_normalizer: MinMaxNormalizer | None = None) -> None:
+        super().__init__()
+        if not isinstance(config, self.config_class):
+            raise TypeError(f"{type(self).__name__} needs a {self.config_class.__name__}, "
+                            f"got {type(config).__name__}")
+        if obs_normalizer.low.shape != config.obs_shape:
+            raise ValueError(f"obs_normalizer has shape {obs_normalizer.low.shape}, "
+                             f"config.obs_shape is {config.obs_shape}")
+        if action_normalizer.low.shape != (config.action_dim,):
+            raise ValueError(f"action_normalizer has shape {action_normalizer.low.shape}, "
+                             f"config.action_dim is {config.action_dim}")
+        self.config = config
+        self.obs_normalizer = obs_normalizer
+        self.action_normalizer = action_normalizer
+        self.offset_normalizer: MinMaxNormalizer | None = None
+        if config.relative_to_obs is not None:
+            if offset_normalizer is None:
+                span = np.broadcast_to(action_normalizer.high - action_normalizer.low,
+                                       (config.horizon, config.action_dim))
+                offset_normalizer = MinMaxNormalizer(-span, span)
+            if offset_normalizer.low.shape != (config.horizon, config.action_dim):
+                raise ValueError(f"offset_normalizer has shape {offset_normalizer.low.shape}, "
+                                 f"expected {(config.horizon, config.action_dim)}")
+            self.offset_normalizer = offset_normalizer
+        #: what the checkpoint recorded (training step, task, command, ...); empty when built
+        self.metadata: dict[str, Any] = {}
+
+    # --- protocol ---------------------------------------------------------------------------
+
+    @property
+    def obs_horizon(self) -> int:
+        return self.config.obs_horizon
+
+    @property
+    def horizon(self) -> int:
+        return self.config.horizon
+
+    @property
+    def action_dim(self) -> int:
+        return self.config.action_dim
+
+    @property
+    def is_stochastic(self) -> bool:
+        return False
+
+    def predict_chunk(self, obs_history: Any) -> np.ndarray:
+        """``[B, c, *obs_shape]`` observations (oldest first) -> ``[B, l, action_dim]`` actions.
+
+        Inputs may be numpy or torch; the result is numpy float32 in env action units.
+        """
+        obs = self._check_obs(as_numpy(obs_history))
+        obs_n = torch.from_numpy(self.obs_normalizer.normalize(obs))
+        was_training = self.training
+        self.eval()
+        try:
+            with torch.inference_mode():
+                chunk_n = self.sample(obs_n).numpy()
+        finally:
+            self.train(was_training)
+        return check_chunk(self.unnormalize_chunk(obs, chunk_n), obs.shape[0], self.horizon,
+                           self.action_dim)
+
+    # --- normalization ----------------------------------------------------------------------
+
+    def _reference(self, obs_history: np.ndarray) -> np.ndarray:
+        """``[B, 1, action_dim]`` values of the newest observation that actions are relative to."""
+        newest = obs_history[:, -1].reshape(len(obs_history), -1)
+        return newest[:, list(self.config.relative_to_obs)][:, None, :]
+
+    def normalize_chunk(self, obs_history: np.ndarray, chunk: np.ndarray) -> np.ndarray:
+        """Env-unit chunks ``[B, l, A]`` -> the network's targets, given raw histories."""
+        if self.offset_normalizer is None:
+            return self.action_normalizer.normalize(chunk)
+        return self.offset_normalizer.normalize(chunk - self._reference(obs_history))
+
+    def unnormalize_chunk(self, obs_history: np.ndarray, chunk_n: np.ndarray) -> np.ndarray:
+        """The network's output -> env-unit chunks ``[B, l, A]``, given raw histories."""
+        if self.offset_normalizer is None:
+            return self.action_normalizer.unnormalize(chunk_n)
+        return self.offset_normalizer.unnormalize(chunk_n) + self._reference(obs_history)
+
+    def fit_normalizers(self, obs: np.ndarray, actions: np.ndarray, obs_windows: np.ndarray,
+                        action_windows: np.ndarray) -> None:
+        """Refit all bounds: per step (``obs``, ``actions``) and per window (the offsets)."""
+        self.obs_normalizer = MinMaxNormalizer.fit(obs)
+        self.action_normalizer = MinMaxNormalizer.fit(actions)
+        if self.offset_normalizer is not None:
+            self.offset_normalizer = MinMaxNormalizer.fit(
+                action_windows - self._reference(obs_windows))
+
+    def _check_obs(self, obs: np.ndarray) -> np.ndarray:
+        expected = (self.obs_horizon, *self.config.obs_shape)
+        if obs.ndim != len(expected) + 1 or obs.shape[1:] != expected:
+            raise ValueError(f"obs_history has shape {obs.shape}, expected [B, {expected[0]}, "
+                             f"{', '.join(map(str, expected[1:]))}] ([batch, obs_horizon, "
+                             "*obs_shape], oldest first)")
+        if obs.shape[0] == 0:
+            raise ValueError("obs_history has an empty batch")
+        if not np.issubdtype(obs.dtype, np.number) or not np.all(np.isfinite(obs)):
+            raise ValueError("obs_history must hold finite numbers")
+        return obs.astype(np.float32, copy=False)
+
+    # --- hooks ------------------------------------------------------------------------------
+
+    @abc.abstractmethod
+    def loss(self, obs: torch.Tensor, actions: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Training loss on normalized windows; ``"loss"`` is minimized, the rest logged."""
+
+    @abc.abstractmethod
+    def sample(self, obs: torch.Tensor) -> torch.Tensor:
+        """Normalized ``[B, c, *obs_shape]`` -> normalized ``[B, l, action_dim]`` chunk."""
+
+    # --- checkpoints ------------------------------------------------------------------------
+
+    def save(self, path: str | Path, metadata: dict[str, Any] | None = None) -> Path:
+        """Write ``config.json`` and ``model.safetensors`` into the folder ``path``."""
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
+        norms = {"obs": self.obs_normalizer, "action": self.action_normalizer,
+                 "offset": self.offset_normalizer}
+        for name, norm in norms.items():
+            if norm is None:
+                continue
+            for key, value in norm.state_dict().items():
+                tensors[f"{_NORMALIZER_PREFIX}{name}.{key}"] = torch.from_numpy(value.copy())
+        save_file(tensors, str(path / WEIGHTS_FILE))
+        header = {"format": CHECKPOINT_FORMAT, "arch": self.arch, "config": self.config.to_dict(),
+                  "metadata": metadata or {}}
+        (path / CONFIG_FILE).write_text(json.dumps(header, indent=2) + "\n")
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> TorchChunkingPolicy:
+        """Load a checkpoint folder written by :meth:`save` (this class or, on the base, any)."""
+        policy = _load_checkpoint(Path(path))
+        if not isinstance(policy, cls):
+            raise ValueError(f"{path} holds a {policy.arch!r} policy, not a {cls.__name__}")
+        return policy
+
+
+def _load_checkpoint(path: Path) -> TorchChunkingPolicy:
+    if path.is_file():
+        path = path.parent
+    config_path, weights_path = path / CONFIG_FILE, path / WEIGHTS_FILE
+    for file in (config_path, weights_path):
+        if not file.is_file():
+            raise FileNotFoundError(f"{path} is not a chunking-policy checkpoint: {file.name} "
+                                    "is missing")
+    try:
+        header = json.loads(config_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{config_path} is corrupt (not JSON): {exc}") from exc
+    if not isinstance(header, dict) or header.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{config_path} is not a {CHECKPOINT_FORMAT} checkpoint config")
+    arch = header.get("arch")
+    if arch not in ARCHITECTURES:
+        raise ValueError(f"{config_path}: unknown architecture {arch!r}; "
+                         f"known: {sorted(ARCHITECTURES)}")
+    policy_cls = ARCHITECTURES[arch]
+    config = policy_cls.config_class.from_dict(header.get("config", {}))
+    try:
+        tensors = load_file(str(weights_path))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise ValueError(f"{weights_path} is corrupt: {exc}") from exc
+    norms = {}
+    for name in ("obs", "action", "offset") if config.relative_to_obs else ("obs", "action"):
+        keys = (f"{_NORMALIZER_PREFIX}{name}.low", f"{_NORMALIZER_PREFIX}{name}.high")
+        if not all(k in tensors for k in keys):
+            raise ValueError(f"{weights_path} lacks the {name} normalization bounds {keys}")
+        norms[name] = MinMaxNormalizer(*(tensors.pop(k).numpy() for k in keys))
+    policy = policy_cls(config, norms["obs"], norms["action"], norms.get("offset"))
+    expected = policy.state_dict()
+    missing = sorted(set(expected) - set(tensors))
+    unexpected = sorted(set(tensors) - set(expected))
+    wrong = sorted(k for k in set(expected) & set(tensors)
+                   if expected[k].shape != tensors[k].shape)
+    if missing or unexpected or wrong:
+        raise ValueError(f"{weights_path} does not match its {arch} config: missing {missing}, "
+                         f"unexpected {unexpected}, wrong shape {wrong}")
+    policy.load_state_dict(tensors)
+    policy.eval()
+    policy.metadata = header.get("metadata", {})
+    return policy
+
+
+def _shipped_root() -> Path:
+    return Path(str(resources.files("tas_sb3").joinpath("assets", "checkpoints")))
+
+
+def available_checkpoints() -> list[str]:
+    """Names of the checkpoints shipped with the package."""
+    root = _shipped_root()
+    if not root.is_dir():
+        return []
+    return sorted(p.name for p in root.iterdir() if (p / CONFIG_FILE).is_file())
+
+
+def load_chunking_policy(name_or_path: str | Path) -> TorchChunkingPolicy:
+    """A shipped checkpoint by name (e.g. ``"pusht-keypoints-mlp"``) or a checkpoint folder.
+
+    The returned policy is in eval mode; it implements :class:`~tas_sb3.chunking.ChunkingPolicy`.
+    """
+    path = Path(name_or_path)
+    if path.exists():
+        return _load_checkpoint(path)
+    shipped = _shipped_root() / str(name_or_path)
+    if isinstance(name_or_path, str) and (shipped / CONFIG_FILE).is_file():
+        return _load_checkpoint(shipped)
+    raise FileNotFoundError(f"no checkpoint folder {str(name_or_path)!r} and no shipped "
+                            f"checkpoint of that name; shipped: {available_checkpoints()}")

@@ -1,0 +1,120 @@
+"""``tas-sb3 train``: train a TAS selector with PPO over a frozen chunking policy.
+
+Example::
+
+    tas-sb3 train                                   # PushT keypoints, shipped MLP base, minutes
+    tas-sb3 train --env tas_sb3/PushT-v0 --obs-type keypoints --base pusht-keypoints-mlp \\
+        --k 8 --n-envs 64 --n-timesteps 10000000 --seed 0 --name pusht-long
+    tas-sb3 train ... --hyperparams n_epochs:10 gamma:0.995      # PPO overrides (JSON values)
+    tas-sb3 train --name pusht-long --n-timesteps 20000000 --resume   # continue a run
+
+Ends with a table of the base run open-loop (Vanilla-O) vs TAS, on the same evaluation
+episodes; everything lands in ``<log-folder>/<name>/`` (see ``tas_sb3.tas.train``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+from pathlib import Path
+from typing import Any
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("train", help="train a TAS selector with PPO",
+                              description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--env", default="tas_sb3/PushT-v0", help="gymnasium env id")
+    p.add_argument("--obs-type", default="keypoints",
+                   help="env obs_type keyword ('none': the env takes none)")
+    p.add_argument("--base", default="pusht-keypoints-mlp",
+                   help="shipped base name, checkpoint folder, or module:callable")
+    p.add_argument("--k", type=int, default=None, help="candidates per step (default 8)")
+    p.add_argument("--coherence-coef", type=float, default=None, help="λ (default 0)")
+    p.add_argument("--temperature", type=float, default=None, help="τ of TASPolicy")
+    p.add_argument("--policy", default=None, help="selector policy (default TASPolicy)")
+    p.add_argument("--frame-reference", type=int, nargs="*", default=None, metavar="I",
+                   help="obs entries candidates are offsets from (none given: absolute)")
+    p.add_argument("--frame-scale", type=float, default=None,
+                   help="candidate divisor in env action units")
+    p.add_argument("--n-envs", type=int, default=None, help="parallel envs (default 64)")
+    p.add_argument("--n-timesteps", type=int, default=None, help="env steps to train for")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--sync-episodes", action="store_true",
+                   help="one full episode per env per update (the paper's protocol)")
+    p.add_argument("--eval-freq", type=int, default=None, help="env steps between evaluations")
+    p.add_argument("--eval-episodes", type=int, default=None)
+    p.add_argument("--final-eval-episodes", type=int, default=None)
+    p.add_argument("--log-folder", default="runs/tas")
+    p.add_argument("--name", default=None, help="run folder name under --log-folder")
+    p.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY:VALUE",
+                   help="PPO keyword overrides, or TASTrainConfig fields (JSON values)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue --name from its latest checkpoint (only --n-timesteps applies)")
+    p.set_defaults(func=run)
+
+
+def parse_key_values(items: list[str]) -> dict[str, Any]:
+    """``["a:1", "b:[64, 64]", "c:text"]`` -> ``{"a": 1, "b": [64, 64], "c": "text"}``."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition(":")
+        if not sep:
+            raise SystemExit(f"--hyperparams expects KEY:VALUE, got {item!r}")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from tas_sb3.tas.train import TASTrainConfig, train
+
+    obs_type = None if args.obs_type.lower() == "none" else args.obs_type
+    flags = {"base": args.base, "k": args.k, "coherence_coef": args.coherence_coef,
+             "temperature": args.temperature, "policy": args.policy,
+             "frame_scale": args.frame_scale, "n_envs": args.n_envs,
+             "n_timesteps": args.n_timesteps, "seed": args.seed, "eval_freq": args.eval_freq,
+             "eval_episodes": args.eval_episodes,
+             "final_eval_episodes": args.final_eval_episodes,
+             "log_folder": args.log_folder, "name": args.name}
+    overrides = {key: value for key, value in flags.items() if value is not None}
+    if args.frame_reference is not None:
+        overrides["frame_reference"] = tuple(args.frame_reference) or None
+    if args.sync_episodes:
+        overrides["sync_episodes"] = True
+    config_fields = {f.name for f in dataclasses.fields(TASTrainConfig)}
+    hyperparams = parse_key_values(args.hyperparams)
+    overrides.update({k: v for k, v in hyperparams.items() if k in config_fields})
+    ppo = {k: v for k, v in hyperparams.items() if k not in config_fields}
+    if ppo:
+        overrides["hyperparams"] = ppo
+    if args.resume:
+        if args.name is None:
+            raise SystemExit("--resume needs --name (the run folder under --log-folder)")
+        config = TASTrainConfig.load(Path(args.log_folder) / args.name)
+        if args.n_timesteps is not None:
+            config = dataclasses.replace(config, n_timesteps=args.n_timesteps)
+    else:
+        config = TASTrainConfig.for_env(args.env, obs_type, **overrides)
+    train(config, resume=args.resume, command=command_line(args))
+    return 0
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """The ``tas-sb3 train`` command these parsed arguments stand for (for ``command.txt``)."""
+    parts = ["tas-sb3", "train"]
+    for key, value in vars(args).items():
+        if key in ("command", "func") or value is None or value is False or value == []:
+            continue
+        flag = "--" + key.replace("_", "-")
+        if value is True:
+            parts.append(flag)
+        elif isinstance(value, list):
+            parts += [flag, *(shlex.quote(str(v)) for v in value)]
+        else:
+            parts += [flag, shlex.quote(str(value))]
+    return " ".join(parts)

@@ -1,0 +1,76 @@
+"""The TAS executor: a trained selector choosing among a frozen base's cached candidates."""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+from gymnasium import spaces
+
+from tas_sb3.chunking.base import ChunkingPolicy
+from tas_sb3.executors.base import Executor
+from tas_sb3.tas.engine import TASEngine
+
+__all__ = ["TASExecutor"]
+
+
+class Selector(Protocol):
+    """What the executor needs from a selector: SB3's ``predict`` (a model or a policy)."""
+
+    def predict(self, observation: dict[str, np.ndarray], state: Any = None,
+                episode_start: np.ndarray | None = None,
+                deterministic: bool = False) -> tuple[np.ndarray, Any]: ...
+
+
+class TASExecutor(Executor):
+    """Runs TAS at test time on the evaluation runner's interface, so TAS and the baselines are
+    scored by the same loop.
+
+    Candidates, masks and the selector's observations come from the :class:`TASEngine` that
+    training used (through :class:`~tas_sb3.tas.TASVecEnvWrapper`): one batched base call per
+    step, the same auto-reset handling, the same observation. The selector picks by argmax
+    unless ``deterministic=False``.
+
+    :param selector: a trained SB3 model or policy over TAS observations
+    :param policy: the frozen base the selector was trained with
+    :param observation_space: the env's observation space (as the engine was built in training)
+    :param action_space: the env's action space
+    :param k: candidates per step
+    :param prev_index: whether the selector observes its previous index (as in training)
+    :param deterministic: argmax (True, the paper's deployment) or sample the selector
+    """
+
+    name = "tas"
+
+    def __init__(self, selector: Selector, policy: ChunkingPolicy,
+                 observation_space: spaces.Space, action_space: spaces.Space, k: int = 8,
+                 prev_index: bool = True, deterministic: bool = True) -> None:
+        super().__init__(policy)
+        self.selector = selector
+        self.observation_space, self.action_space = observation_space, action_space
+        self.k, self.prev_index, self.deterministic = k, prev_index, deterministic
+        self.engine: TASEngine | None = None
+        self._started = False
+
+    def reset(self, n_envs: int) -> None:
+        super().reset(n_envs)
+        self.engine = TASEngine(self.policy, n_envs, self.observation_space, self.action_space,
+                                self.k, prev_index=self.prev_index)
+        self._started = False
+
+    def act(self, obs: Any, episode_start: Any) -> np.ndarray:
+        obs, start = self._check_batch(obs, episode_start)
+        if self.engine is None:
+            raise RuntimeError("call reset(n_envs) before act()")
+        if not self._started:
+            if not start.all():
+                raise RuntimeError("the first act() after reset() must start every episode")
+            tas_obs = self.engine.reset(obs)
+            self._started = True
+        else:
+            # The engine predicts candidates for each ended episode's terminal observation (the
+            # vec wrapper bootstraps from them); the runner has no terminal observation to give,
+            # and nothing here reads that candidate set, so the new first one stands in.
+            tas_obs, _ = self.engine.step(obs, {int(e): obs[e] for e in np.flatnonzero(start)})
+        indices, _ = self.selector.predict(tas_obs, deterministic=self.deterministic)
+        return self.engine.select(np.asarray(indices).reshape(self.n_envs))

@@ -1,0 +1,66 @@
+"""Named tasks: which demonstrations a base policy is cloned from and which env evaluates it.
+
+A task ties an observation layout of the demonstrations to the env that produces the same
+layout, so that ``tas-sb3 bc --env pusht-keypoints`` and ``tas-sb3 eval`` agree on it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from tas_sb3.data import load_pusht_demos
+
+__all__ = ["TASKS", "Demos", "Task", "get_task", "pusht_keypoint_obs"]
+
+
+@dataclass(frozen=True)
+class Demos:
+    """Demonstrations as policy inputs: ``obs [N, *obs_shape]``, ``actions [N, A]``."""
+
+    obs: np.ndarray
+    actions: np.ndarray
+    episode_ends: np.ndarray
+
+
+@dataclass(frozen=True)
+class Task:
+    """A demonstration set plus the gymnasium env (id and kwargs) that matches its observations."""
+
+    name: str
+    env_id: str
+    load_demos: Callable[[], Demos]
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    def make_env(self, **overrides: Any) -> gym.Env:
+        import tas_sb3  # noqa: F401  (registers the env ids)
+
+        return gym.make(self.env_id, **{**self.env_kwargs, **overrides})
+
+
+def pusht_keypoint_obs(keypoint: np.ndarray, state: np.ndarray) -> np.ndarray:
+    """PushT low-dim observation: 9 block keypoints flattened (18) then agent x, y (2)."""
+    keypoint = np.asarray(keypoint, dtype=np.float32)
+    return np.concatenate([keypoint.reshape(len(keypoint), 18),
+                           np.asarray(state, dtype=np.float32)[:, :2]], axis=1)
+
+
+def _pusht_keypoint_demos() -> Demos:
+    ds = load_pusht_demos()
+    return Demos(pusht_keypoint_obs(ds["keypoint"], ds["state"]), ds["action"], ds.episode_ends)
+
+
+TASKS: dict[str, Task] = {
+    "pusht-keypoints": Task("pusht-keypoints", "tas_sb3/PushT-v0", _pusht_keypoint_demos,
+                            {"obs_type": "keypoints"}),
+}
+
+
+def get_task(name: str) -> Task:
+    if name not in TASKS:
+        raise ValueError(f"unknown task {name!r}; available: {sorted(TASKS)}")
+    return TASKS[name]

@@ -1,0 +1,228 @@
+"""Chunking policies: the protocol, our architectures, checkpoints and input validation."""
+
+import json
+import runpy
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tas_sb3 import load_chunking_policy
+from tas_sb3.chunking import (
+    ARCHITECTURES,
+    ChunkingPolicy,
+    CVAEConfig,
+    DiffusionConfig,
+    MinMaxNormalizer,
+    MLPConfig,
+    MLPPolicy,
+    TorchChunkingPolicy,
+    VQBeTConfig,
+    check_chunk,
+    check_chunking_policy,
+)
+from tas_sb3.chunking.bc import BCConfig, train_bc
+from tas_sb3.executors import OpenLoopExecutor
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "custom_policy.py"
+OBS_DIM, ACTION_DIM = 6, 2
+SMALL = {"mlp": MLPConfig(obs_shape=(OBS_DIM,), action_dim=ACTION_DIM, horizon=8,
+                          hidden_dims=(64, 64), dropout=0.0),
+         "cvae": CVAEConfig(obs_shape=(OBS_DIM,), action_dim=ACTION_DIM, horizon=8,
+                            hidden_dims=(64, 64), latent_dim=4, dropout=0.0),
+         "diffusion": DiffusionConfig(obs_shape=(OBS_DIM,), action_dim=ACTION_DIM, horizon=8,
+                                      down_dims=(16, 32), step_embed_dim=32,
+                                      num_train_timesteps=20, num_inference_steps=5),
+         "vqbet": VQBeTConfig(obs_shape=(OBS_DIM,), action_dim=ACTION_DIM, horizon=8,
+                              hidden_dims=(64, 64), vq_hidden_dims=(64,), latent_dim=16,
+                              codebook_size=8, vq_steps=500, dropout=0.0)}
+# BC steps and the mean action error (fraction of the 512 px range) each must get below.
+OVERFIT = {"mlp": (1500, 0.01), "cvae": (1500, 0.01), "diffusion": (600, 0.04),
+           "vqbet": (1500, 0.02)}
+
+
+def make_policy(arch: str, seed: int = 0) -> TorchChunkingPolicy:
+    torch.manual_seed(seed)
+    obs_norm = MinMaxNormalizer(np.zeros(OBS_DIM), np.full(OBS_DIM, 10.0))
+    act_norm = MinMaxNormalizer(np.zeros(ACTION_DIM), np.full(ACTION_DIM, 512.0))
+    return ARCHITECTURES[arch](SMALL[arch], obs_norm, act_norm)
+
+
+def tiny_demos() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Two short episodes along smooth curves; the action is a function of the observation."""
+    t = np.concatenate([np.arange(14), np.arange(16)]) / 16.0
+    phase = np.repeat([0.0, 2.0], [14, 16])
+    obs = 5 + 4 * np.sin(np.arange(1, OBS_DIM + 1) * t[:, None] + phase[:, None])
+    actions = 40 * obs[:, :ACTION_DIM] + 5 * obs[:, 2:4]
+    return obs.astype(np.float32), actions.astype(np.float32), np.array([14, 30])
+
+
+def test_user_policy_satisfies_protocol():
+    example = runpy.run_path(str(EXAMPLE))
+    policy = example["StraightToGoal"]()
+    assert isinstance(policy, ChunkingPolicy)
+    check_chunking_policy(policy)
+    executor = OpenLoopExecutor(policy, n_action_steps=8)
+    executor.reset(3)
+    actions = executor.act(np.full((3, 20), 100.0), np.ones(3, dtype=bool))
+    assert actions.shape == (3, 2)
+
+
+def test_check_chunking_policy_names_what_is_missing():
+    class NoHorizon:
+        obs_horizon, action_dim, is_stochastic = 1, 2, False
+
+        def predict_chunk(self, obs):
+            return obs
+
+    with pytest.raises(TypeError, match="horizon"):
+        check_chunking_policy(NoHorizon())
+
+
+@pytest.mark.parametrize("arch", sorted(SMALL))
+def test_predict_chunk_contract(arch):
+    policy = make_policy(arch)
+    assert isinstance(policy, ChunkingPolicy)
+    obs = np.random.default_rng(0).uniform(0, 10, size=(5, 2, OBS_DIM))
+    chunk = policy.predict_chunk(obs)
+    assert chunk.shape == (5, 8, ACTION_DIM) and chunk.dtype == np.float32
+    torch_chunk = policy.predict_chunk(torch.as_tensor(obs))
+    if not policy.is_stochastic:
+        np.testing.assert_array_equal(chunk, torch_chunk)
+    assert policy.training  # predict_chunk restores the mode it found
+
+
+def test_relative_actions_round_trip(tmp_path):
+    config = MLPConfig(obs_shape=(OBS_DIM,), horizon=8, hidden_dims=(32,),
+                       relative_to_obs=(0, 1))
+    obs, actions, _ = tiny_demos()
+    policy = MLPPolicy(config, MinMaxNormalizer.fit(obs), MinMaxNormalizer.fit(actions))
+    history = np.stack([obs[:4], obs[1:5]], axis=1)
+    chunks = np.stack([actions[i:i + 8] for i in range(1, 5)])
+    policy.fit_normalizers(obs, actions, history, chunks)
+    targets = policy.normalize_chunk(history, chunks)
+    assert targets.min() >= -1 and targets.max() <= 1 and targets.shape == (4, 8, 2)
+    np.testing.assert_allclose(policy.unnormalize_chunk(history, targets), chunks, atol=1e-3)
+    # An action equal to the reference obs is a zero offset.
+    same = np.broadcast_to(history[:, -1, None, :2], (4, 8, 2))
+    np.testing.assert_allclose(policy.offset_normalizer.unnormalize(
+        policy.normalize_chunk(history, same)), 0.0, atol=1e-3)
+    loaded = load_chunking_policy(policy.save(tmp_path / "rel"))
+    np.testing.assert_array_equal(loaded.offset_normalizer.low, policy.offset_normalizer.low)
+    policy.eval()
+    np.testing.assert_array_equal(loaded.predict_chunk(history), policy.predict_chunk(history))
+    with pytest.raises(ValueError, match="relative_to_obs"):
+        MLPConfig(obs_shape=(OBS_DIM,), relative_to_obs=(0, OBS_DIM))
+
+
+@pytest.mark.parametrize("arch", sorted(SMALL))
+def test_save_load_gives_identical_chunks(arch, tmp_path):
+    policy = make_policy(arch)
+    policy.eval()
+    obs = np.random.default_rng(1).uniform(0, 10, size=(4, 2, OBS_DIM))
+    policy.save(tmp_path / "ckpt", metadata={"task": "toy"})
+    loaded = load_chunking_policy(tmp_path / "ckpt")
+    assert type(loaded) is type(policy) and loaded.config == policy.config
+    assert loaded.metadata == {"task": "toy"}
+    torch.manual_seed(3)
+    expected = policy.predict_chunk(obs)
+    torch.manual_seed(3)
+    np.testing.assert_array_equal(loaded.predict_chunk(obs), expected)
+    np.testing.assert_array_equal(loaded.action_normalizer.high, policy.action_normalizer.high)
+
+
+@pytest.mark.parametrize("arch", sorted(SMALL))
+def test_overfits_tiny_dataset(arch, tmp_path):
+    obs, actions, ends = tiny_demos()
+    policy = make_policy(arch)
+    steps, tolerance = OVERFIT[arch]
+    cfg = BCConfig(steps=steps, batch_size=30, lr=3e-3, warmup_steps=20, ema_decay=None,
+                   val_fraction=0.0, eval_every=steps, checkpoint_every=steps, early_step=100)
+    trained = train_bc(policy, obs, actions, ends, cfg, tmp_path / "run")
+    history = np.stack([obs[np.clip(np.arange(30) - 1, 0, None)], obs], axis=1)
+    history[14, 0] = obs[14]  # the second episode starts at 14: its history repeats obs[14]
+    chunk = trained.predict_chunk(history)
+    error = np.abs(chunk[:, 0] - actions) / 512.0
+    assert error.mean() < tolerance, error.mean()
+
+
+def test_cvae_is_stochastic_unless_told_not_to():
+    policy = make_policy("cvae")
+    obs = np.ones((2, 2, OBS_DIM))
+    assert policy.is_stochastic
+    assert not np.array_equal(policy.predict_chunk(obs), policy.predict_chunk(obs))
+    policy.config.sample_prior = False
+    np.testing.assert_array_equal(policy.predict_chunk(obs), policy.predict_chunk(obs))
+
+
+def test_wrong_obs_shape_is_a_clear_error():
+    policy = make_policy("mlp")
+    with pytest.raises(ValueError, match="obs_horizon"):
+        policy.predict_chunk(np.zeros((3, OBS_DIM)))
+    with pytest.raises(ValueError, match="expected"):
+        policy.predict_chunk(np.zeros((3, 2, OBS_DIM + 1)))
+    with pytest.raises(ValueError, match="finite"):
+        policy.predict_chunk(np.full((1, 2, OBS_DIM), np.nan))
+
+
+def test_bad_chunks_are_rejected():
+    with pytest.raises(ValueError, match="NaN"):
+        check_chunk(np.full((1, 4, 2), np.nan), 1, 4, 2)
+    with pytest.raises(ValueError, match="expected"):
+        check_chunk(np.zeros((1, 3, 2)), 1, 4, 2)
+
+    class ShortChunks:
+        obs_horizon, horizon, action_dim, is_stochastic = 1, 4, 2, False
+
+        def predict_chunk(self, obs):
+            return np.zeros((len(obs), 3, 2))
+
+    executor = OpenLoopExecutor(ShortChunks(), n_action_steps=2)
+    executor.reset(1)
+    with pytest.raises(ValueError, match="horizon"):
+        executor.act(np.zeros((1, 5)), [True])
+
+
+def test_configs_are_validated():
+    with pytest.raises(ValueError, match="horizon"):
+        MLPConfig(horizon=0)
+    with pytest.raises(ValueError, match="dropout"):
+        MLPConfig(dropout=1.5)
+    with pytest.raises(ValueError, match="latent_dim"):
+        CVAEConfig(latent_dim=0)
+    with pytest.raises(ValueError, match="unknown"):
+        MLPConfig.from_dict({"hidden": 3})
+
+
+def test_corrupt_or_mismatched_checkpoint_is_a_clear_error(tmp_path):
+    policy = make_policy("mlp")
+    path = policy.save(tmp_path / "ok")
+    weights = (path / "model.safetensors").read_bytes()
+
+    (path / "model.safetensors").write_bytes(weights[: len(weights) // 2])
+    with pytest.raises(ValueError, match="corrupt"):
+        load_chunking_policy(path)
+    (path / "model.safetensors").write_bytes(b"\x00" * 64)
+    with pytest.raises(ValueError, match="corrupt"):
+        load_chunking_policy(path)
+
+    (path / "model.safetensors").write_bytes(weights)
+    header = json.loads((path / "config.json").read_text())
+    header["config"]["hidden_dims"] = [32, 32]
+    (path / "config.json").write_text(json.dumps(header))
+    with pytest.raises(ValueError, match="does not match"):
+        load_chunking_policy(path)
+
+    header["arch"] = "transformer"
+    (path / "config.json").write_text(json.dumps(header))
+    with pytest.raises(ValueError, match="unknown architecture"):
+        load_chunking_policy(path)
+    (path / "config.json").write_text("{not json")
+    with pytest.raises(ValueError, match="not JSON"):
+        load_chunking_policy(path)
+    (path / "config.json").unlink()
+    with pytest.raises(FileNotFoundError, match=r"config\.json"):
+        load_chunking_policy(path)
+    with pytest.raises(FileNotFoundError, match="shipped"):
+        load_chunking_policy("no-such-checkpoint")
