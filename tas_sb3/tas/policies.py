@@ -55,7 +55,8 @@ MASKED_LOGIT = -1e8
 
 @dataclass(frozen=True)
 class CandidateFrame:
-    """How candidates enter the selector's networks: ``x_i = (a_i − r(s)) / scale``.
+    """How candidates (and the observation) enter the selector's networks:
+    ``x_i = (a_i − r(s)) / scale``.
 
     Absolute candidates differ by little next to their range and give nearly identical keys;
     offsets from where the agent is, at the scale of one step's motion, differ (see
@@ -68,12 +69,18 @@ class CandidateFrame:
         that map the reference (env units) into the candidates' normalized units; None when the
         candidates are in env units
     :param reference_high: see ``reference_low``
+    :param obs_low: with ``obs_high``, bounds of the flat ``"obs"`` mapped to [-1, 1] before the
+        networks (the reference is still read from the raw obs): observations in pixels would
+        saturate tanh layers; None: the obs as observed
+    :param obs_high: see ``obs_low``
     """
 
     reference_indices: tuple[int, ...] | None = None
     scale: float | tuple[float, ...] = 1.0
     reference_low: tuple[float, ...] | None = None
     reference_high: tuple[float, ...] | None = None
+    obs_low: tuple[float, ...] | None = None
+    obs_high: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if np.any(np.asarray(self.scale) <= 0):
@@ -82,27 +89,36 @@ class CandidateFrame:
             raise ValueError("give both reference_low and reference_high, or neither")
         if self.reference_low is not None and self.reference_indices is None:
             raise ValueError("reference bounds without reference_indices")
+        if (self.obs_low is None) != (self.obs_high is None):
+            raise ValueError("give both obs_low and obs_high, or neither")
 
     @classmethod
     def for_base(cls, base: Any, reference_indices: Sequence[int] | None,
-                 scale: float | Sequence[float]) -> CandidateFrame:
+                 scale: float | Sequence[float], normalize_obs: bool = False) -> CandidateFrame:
         """The frame for candidates of ``base`` as TAS observes them.
 
         :param base: the chunking policy the wrapper uses
         :param reference_indices: see the class; the reference is read in env action units
         :param scale: divisor in **env** action units (e.g. 25 px), converted here to the
             normalized units when the base has an ``action_normalizer``
+        :param normalize_obs: map the obs to [-1, 1] with the base's ``obs_normalizer`` (when it
+            has one and TAS observes raw observations, i.e. the base has no ``encode()``)
         """
         indices = None if reference_indices is None else tuple(int(i) for i in reference_indices)
         scale = np.broadcast_to(np.asarray(scale, dtype=np.float64), (base.action_dim,))
+        obs_bounds: dict[str, tuple[float, ...]] = {}
+        obs_normalizer = getattr(base, "obs_normalizer", None)
+        if normalize_obs and obs_normalizer is not None and not hasattr(base, "encode"):
+            obs_bounds = {"obs_low": tuple(obs_normalizer.low.reshape(-1).tolist()),
+                          "obs_high": tuple(obs_normalizer.high.reshape(-1).tolist())}
         normalizer = getattr(base, "action_normalizer", None)
         if normalizer is None:
-            return cls(indices, tuple(scale.tolist()))
+            return cls(indices, tuple(scale.tolist()), **obs_bounds)
         norm_scale = tuple(np.where(normalizer.scale > 0, scale * normalizer.scale, 1.0).tolist())
         if indices is None:
-            return cls(None, norm_scale)
+            return cls(None, norm_scale, **obs_bounds)
         return cls(indices, norm_scale, tuple(normalizer.low.tolist()),
-                   tuple(normalizer.high.tolist()))
+                   tuple(normalizer.high.tolist()), **obs_bounds)
 
 
 @dataclass(frozen=True)
@@ -172,8 +188,15 @@ class SelectorInputs(BaseFeaturesExtractor):
             low = np.asarray(frame.reference_low, dtype=np.float32)
             span = np.asarray(frame.reference_high, dtype=np.float32) - low
             self.register_buffer("reference_low", torch.as_tensor(low))
-            self.register_buffer("reference_gain", torch.as_tensor(
-                np.where(span > 0, 2.0 / np.where(span > 0, span, 1.0), 0.0).astype(np.float32)))
+            self.register_buffer("reference_gain", torch.as_tensor(_gain(span)))
+        self.normalize_obs = frame.obs_low is not None
+        if self.normalize_obs:
+            low = np.asarray(frame.obs_low, dtype=np.float32)
+            if low.shape != (layout.obs_dim,):
+                raise ValueError(f"obs bounds of size {low.size} for a {layout.obs_dim}-D obs")
+            self.register_buffer("obs_low", torch.as_tensor(low))
+            self.register_buffer("obs_gain", torch.as_tensor(
+                _gain(np.asarray(frame.obs_high, dtype=np.float32) - low)))
 
     def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
         obs = observations["obs"].flatten(1).float()
@@ -187,10 +210,17 @@ class SelectorInputs(BaseFeaturesExtractor):
                 ref = ((ref - self.reference_low) * gain - 1.0) * (gain > 0)
             cands = cands - ref.unsqueeze(1)
         cands = cands / self.scale * mask.unsqueeze(-1)
+        if self.normalize_obs:
+            obs = ((obs - self.obs_low) * self.obs_gain - 1.0) * (self.obs_gain > 0)
         parts = [obs, cands.flatten(1), mask]
         if self.layout.has_prev:
             parts.append(observations["prev_index"].float())
         return torch.cat(parts, dim=1)
+
+
+def _gain(span: np.ndarray) -> np.ndarray:
+    """``2 / span`` (0 where the span is 0), as ``MinMaxNormalizer`` maps onto [-1, 1]."""
+    return np.where(span > 0, 2.0 / np.where(span > 0, span, 1.0), 0.0).astype(np.float32)
 
 
 def _mlp(in_dim: int, hidden: Sequence[int], activation: type[nn.Module], out_dim: int

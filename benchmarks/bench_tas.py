@@ -1,0 +1,175 @@
+"""Throughput of TAS on PushT keypoints: rollout overhead, batching gain, PPO speed, memory.
+
+    .venv/bin/python benchmarks/bench_tas.py [--base pusht-keypoints-mlp] [--steps 300]
+
+All ratios are measured side by side in one run, single-threaded torch, ``DummyVecEnv``:
+
+1. TAS rollout (selector forward included) vs closed-loop rollout of the same base, 64 envs:
+   both make one batched base call per step (goal ≤ 1.15×). Measured twice: executing
+   candidate 0 (the closed-loop action, so both drive the same trajectories and the ratio is
+   TAS's own cost), and executing the selector's choices (PushT's physics cost then depends on
+   the behaviour too: pushing the block takes more contact solving than hovering).
+2. ``TASVecEnvWrapper`` vs a ``DummyVecEnv`` of ``TASWrapper`` s, 64 envs (goal ≥ 5×), on PushT
+   and on the toy env (whose step costs nothing, leaving the TAS machinery alone).
+3. PPO ``learn()`` env steps/s at 64 envs with the trainer's PPO settings, and with SB3's
+   defaults for reference (goal ≥ 6,000).
+4. Peak resident memory of a fresh process training TAS on 256 PushT envs (goal ≤ 4 GB).
+
+The machine is shared: the load average is printed with the results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+
+import tas_sb3
+from tas_sb3 import TASVecEnvWrapper, TASWrapper
+from tas_sb3.envs.toy import ChunkPositionEnv
+from tas_sb3.executors import ClosedLoopExecutor
+from tas_sb3.tas.train import TASTrainConfig, load_base, selector_policy_kwargs
+
+_MEMORY_CHILD = """
+import resource, sys
+from rich.console import Console
+from tas_sb3.tas.train import TASTrainConfig, train
+config = TASTrainConfig.for_env(base=sys.argv[1], n_envs=256, n_timesteps=2 * 256 * 128,
+                                eval_freq=0, final_eval_episodes=0, warm_start_steps=0,
+                                log_folder=sys.argv[2], name="memory")
+train(config, console=Console(quiet=True))
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+"""
+
+
+def pusht() -> gym.Env:
+    return gym.make("tas_sb3/PushT-v0", obs_type="keypoints")
+
+
+def seconds_per_step(*steps: Callable[[], None], n: int, block: int = 10) -> list[float]:
+    """Median seconds per call of each ``step``, timed in alternating blocks of ``block`` calls
+    so that a shared machine's changing load hits all of them alike."""
+    for step in steps:
+        step()  # warm-up
+    times: list[list[float]] = [[] for _ in steps]
+    for _ in range(max(1, n // block)):
+        for step, out in zip(steps, times, strict=True):
+            start = time.perf_counter()
+            for _ in range(block):
+                step()
+            out.append((time.perf_counter() - start) / block)
+    return [statistics.median(t) for t in times]
+
+
+def closed_loop_step(venv: VecEnv, base) -> Callable[[], None]:
+    executor = ClosedLoopExecutor(base)
+    executor.reset(venv.num_envs)
+    state = {"obs": venv.reset(), "start": np.ones(venv.num_envs, dtype=bool)}
+
+    def step() -> None:
+        actions = executor.act(state["obs"], state["start"])
+        state["obs"], _, state["start"], _ = venv.step(actions)
+
+    return step
+
+
+def selector_step(venv: VecEnv, model: PPO | None, execute: bool = True) -> Callable[[], None]:
+    """One TAS step: the selector's forward pass (none without a model), then the env with the
+    selector's choices, or with candidate 0 when ``execute`` is false or there is no model."""
+    state = {"obs": venv.reset()}
+    newest = np.zeros(venv.num_envs, dtype=np.int64)
+
+    def step() -> None:
+        actions = newest
+        if model is not None:
+            chosen, _ = model.predict(state["obs"], deterministic=False)
+            actions = chosen if execute else newest
+        state["obs"], *_ = venv.step(actions)
+
+    return step
+
+
+def ppo_steps_per_second(venv: VecEnv, base, config: TASTrainConfig, ppo: dict,
+                         timesteps: int) -> float:
+    model = PPO(config.policy, venv, policy_kwargs=selector_policy_kwargs(config, base),
+                device="cpu", seed=0, **ppo)
+    start = time.perf_counter()
+    model.learn(timesteps)
+    return model.num_timesteps / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--base", default="pusht-keypoints-mlp",
+                        help="MLP base: shipped name or checkpoint folder")
+    parser.add_argument("--steps", type=int, default=300, help="vec steps per rollout timing")
+    parser.add_argument("--ppo-timesteps", type=int, default=64 * 128 * 6)
+    parser.add_argument("--skip-memory", action="store_true")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    base = load_base(args.base)
+    config = TASTrainConfig.for_env(base=args.base)
+    n = 64
+
+    tas_venv = TASVecEnvWrapper(DummyVecEnv([pusht] * n), base, k=config.k)
+    model = PPO(config.policy, tas_venv, policy_kwargs=selector_policy_kwargs(config, base),
+                device="cpu", seed=0)
+    t_closed, t_same, t_chosen = seconds_per_step(
+        closed_loop_step(DummyVecEnv([pusht] * n), base),
+        selector_step(tas_venv, model, execute=False),
+        selector_step(TASVecEnvWrapper(DummyVecEnv([pusht] * n), base, k=config.k), model),
+        n=args.steps)
+    print(f"1. rollout, {n} envs: closed-loop {n / t_closed:,.0f} steps/s; TAS with the "
+          f"selector's forward pass, same trajectories {n / t_same:,.0f} steps/s -> "
+          f"{t_same / t_closed:.2f}x (goal <= 1.15x); executing the selector's choices "
+          f"{n / t_chosen:,.0f} steps/s -> {t_chosen / t_closed:.2f}x")
+
+    keypoints = np.random.default_rng(0).uniform(0, 512, (n, base.obs_horizon, 20))
+    for label, make in (("PushT", pusht), ("toy env", ChunkPositionEnv)):
+        toy = make is ChunkPositionEnv
+        policy = tas_sb3.envs.toy.StepStampChunkPolicy(horizon=32) if toy else base
+        # The toy base costs nothing either, so there the MLP's cost is added by batching the
+        # PushT base on random keypoints: only the TAS machinery and the base remain.
+        batched = TASVecEnvWrapper(DummyVecEnv([make] * n), policy, k=config.k)
+        single = DummyVecEnv([lambda make=make, policy=policy: TASWrapper(make(), policy,
+                                                                          k=config.k)] * n)
+        t_batched, t_single = seconds_per_step(selector_step(batched, None),
+                                               selector_step(single, None), n=args.steps)
+        if toy:
+            t_base_batched, t_base_one = seconds_per_step(
+                lambda: base.predict_chunk(keypoints), lambda: base.predict_chunk(keypoints[:1]),
+                n=args.steps)
+            t_batched, t_single = t_batched + t_base_batched, t_single + n * t_base_one
+        print(f"2. {label}, {n} envs: TASVecEnvWrapper {n / t_batched:,.0f} steps/s, "
+              f"DummyVecEnv of TASWrappers {n / t_single:,.0f} steps/s -> "
+              f"{t_single / t_batched:.1f}x (goal >= 5x)")
+
+    ppo_venv = TASVecEnvWrapper(DummyVecEnv([pusht] * n), base, k=config.k)
+    ours = ppo_steps_per_second(ppo_venv, base, config, config.ppo_kwargs, args.ppo_timesteps)
+    sb3 = ppo_steps_per_second(ppo_venv, base, config, {}, 64 * 2048)
+    print(f"3. PPO learn(), {n} envs: trainer settings {ours:,.0f} env steps/s "
+          f"(n_steps {config.ppo_kwargs['n_steps']}, batch {config.ppo_kwargs['batch_size']}, "
+          f"{config.ppo_kwargs['n_epochs']} epochs; goal >= 6,000), SB3 defaults {sb3:,.0f}")
+
+    if not args.skip_memory:
+        with tempfile.TemporaryDirectory() as folder:
+            out = subprocess.run([sys.executable, "-c", _MEMORY_CHILD, args.base, folder],
+                                 capture_output=True, text=True, check=True).stdout
+        print(f"4. peak RSS, TAS training on 256 PushT envs: {float(out.split()[-1]):,.0f} MB "
+              "(goal <= 4,096 MB)")
+    print(f"load average (1 min) {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,143 @@
+"""The TAS executor equals the training-time wrappers; ``load_selector`` round trip."""
+
+import numpy as np
+import pytest
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnvWrapper
+
+import tas_sb3
+from tas_sb3 import TASVecEnvWrapper, TASWrapper
+from tas_sb3.envs.toy import ChunkPositionEnv, StepStampChunkPolicy
+from tas_sb3.evaluation import evaluate
+from tas_sb3.executors.tas import TASExecutor
+from tas_sb3.tas.agent import ship_selector
+from tas_sb3.tas.train import TASTrainConfig, train
+
+K = 5
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+class RecordRaw(VecEnvWrapper):
+    """Records what the TAS wrapper sends to and gets from the raw envs."""
+
+    def __init__(self, venv):
+        super().__init__(venv)
+        self.obs, self.starts, self.actions = [], [], []
+
+    def reset(self):
+        obs = self.venv.reset()
+        self.obs.append(obs)
+        self.starts.append(np.ones(self.num_envs, dtype=bool))
+        return obs
+
+    def step_async(self, actions):
+        self.actions.append(np.array(actions))
+        self.venv.step_async(actions)
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        self.obs.append(obs)
+        self.starts.append(dones.copy())
+        return obs, rewards, dones, infos
+
+
+def selector(venv, seed=0) -> PPO:
+    """An untrained selector: its argmax depends on the obs, candidates and previous index."""
+    return PPO("TASPolicy", venv, seed=seed, n_steps=16, batch_size=16)
+
+
+def test_executor_takes_the_vec_wrappers_actions_across_resets():
+    base = StepStampChunkPolicy(horizon=8)
+    raw = RecordRaw(DummyVecEnv([ChunkPositionEnv] * 3))
+    raw.seed(7)
+    venv = TASVecEnvWrapper(raw, base, k=K)
+    model = selector(venv)
+    obs = venv.reset()
+    for _ in range(45):  # episodes last 10..20 steps: every env auto-resets
+        actions, _ = model.predict(obs, deterministic=True)
+        obs, *_ = venv.step(actions)
+    assert sum(s.sum() for s in raw.starts[1:]) >= 3
+    assert len({int(a[1]) for step in raw.actions for a in step}) > 2  # index = action[1]
+
+    env = ChunkPositionEnv()
+    executor = TASExecutor(model, base, env.observation_space, env.action_space, k=K)
+    executor.reset(3)
+    for obs, start, expected in zip(raw.obs, raw.starts, raw.actions, strict=False):
+        np.testing.assert_array_equal(executor.act(obs, start), expected)
+
+
+def test_executor_takes_the_single_env_wrappers_actions():
+    base = StepStampChunkPolicy(horizon=8)
+    tas = TASWrapper(ChunkPositionEnv(), base, k=K)
+    model = selector(DummyVecEnv([lambda: TASWrapper(ChunkPositionEnv(), base, k=K)]))
+    executor = TASExecutor(model, base, tas.observation_space["obs"], tas.env.action_space, k=K)
+    executor.reset(1)
+    raw = tas.env
+    obs, _ = tas.reset(seed=3)
+    raw_obs, start = raw._obs()[None], np.array([True])
+    for _ in range(30):
+        action, _ = model.predict(obs, deterministic=True)
+        executed = executor.act(raw_obs, start)
+        obs, _, terminated, truncated, info = tas.step(action)
+        assert info["tas_index"] == executor.engine.cache.prev_index[0]
+        np.testing.assert_array_equal(executed[0], [raw._t - 1 - info["tas_index"],
+                                                    info["tas_index"]])
+        if terminated or truncated:
+            obs, _ = tas.reset()
+        raw_obs, start = raw._obs()[None], np.array([terminated or truncated])
+
+
+def test_executor_needs_reset_and_a_fresh_start():
+    base = StepStampChunkPolicy(horizon=8)
+    env = ChunkPositionEnv()
+    executor = TASExecutor(None, base, env.observation_space, env.action_space, k=K)
+    with pytest.raises(RuntimeError, match="reset"):
+        executor.act(np.zeros((1, 2)), [True])
+    executor.reset(2)
+    with pytest.raises(RuntimeError, match="start every episode"):
+        executor.act(np.zeros((2, 2)), [True, False])
+
+
+def test_load_selector_round_trip(tmp_path):
+    config = TASTrainConfig(env="tas_sb3/ChunkPositionToy-v0", obs_type=None,
+                            base="tas_sb3.envs.toy:StepStampChunkPolicy", k=K, n_envs=4,
+                            n_timesteps=256, eval_freq=0, final_eval_episodes=4,
+                            hyperparams={"n_steps": 32, "batch_size": 64, "n_epochs": 2},
+                            log_folder=str(tmp_path), name="toy")
+    train(config)
+    agent = tas_sb3.load_selector(tmp_path / "toy")
+    assert agent.k == K and isinstance(agent.base, StepStampChunkPolicy)
+    assert agent.model.num_timesteps == 256
+
+    env = agent.wrap(agent.make_env())
+    assert isinstance(env, TASWrapper) and env.k == K and env.engine.sparse_reward
+    assert env.observation_space == agent.model.observation_space
+    obs, _ = env.reset(seed=0)
+    trained = PPO.load(tmp_path / "toy" / "model.zip")
+    for _ in range(12):
+        action, _ = agent.model.predict(obs, deterministic=True)
+        assert action == trained.predict(obs, deterministic=True)[0]
+        obs, *_ = env.step(action)
+
+    result = evaluate(agent.executor(), agent.make_env, n_episodes=6, n_envs=3, progress=False)
+    assert result.n_episodes == 6 and result.name == "tas"
+
+    shipped = ship_selector(tmp_path / "toy", "toy-tas", root=tmp_path / "selectors")
+    assert {p.name for p in shipped.iterdir()} == {"model.zip", "config.json",
+                                                   "final_eval.json", "README.md"}
+    card = (shipped / "README.md").read_text()
+    assert 'load_selector("toy-tas")' in card and "Vanilla-O" in card
+    assert tas_sb3.load_selector(shipped).model.num_timesteps == 256
+
+
+def test_load_selector_names_the_shipped_ones():
+    with pytest.raises(FileNotFoundError, match="shipped"):
+        tas_sb3.load_selector("no-such-selector")

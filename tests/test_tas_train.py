@@ -1,0 +1,173 @@
+"""``tas-sb3 train`` end to end on the toy env: run folder, resume, evaluation, sync episodes."""
+
+import csv
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from tas_sb3.cli import main
+from tas_sb3.tas.train import (
+    PotentialShaping,
+    SyncEpisodePPO,
+    TASTrainConfig,
+    load_base,
+    make_train_env,
+    open_loop_indices,
+    selector_policy_kwargs,
+    warm_start,
+)
+
+TOY = ["--env", "tas_sb3/ChunkPositionToy-v0", "--obs-type", "none",
+       "--base", "tas_sb3.envs.toy:StepStampChunkPolicy", "--k", "6", "--n-envs", "4"]
+TINY_PPO = ["--hyperparams", "n_steps:32", "batch_size:64", "n_epochs:2"]
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def toy_config(tmp_path, **overrides) -> TASTrainConfig:
+    return TASTrainConfig(env="tas_sb3/ChunkPositionToy-v0", obs_type=None,
+                          base="tas_sb3.envs.toy:StepStampChunkPolicy", k=6, n_envs=4,
+                          log_folder=str(tmp_path), name="run", **overrides)
+
+
+def read_curve(path):
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def test_train_run_folder_resume_and_evaluation(tmp_path, capsys):
+    common = [*TOY, "--log-folder", str(tmp_path), "--name", "toy", "--eval-freq", "256",
+              "--eval-episodes", "4", "--final-eval-episodes", "6", "--seed", "3"]
+    assert main(["train", *common, "--n-timesteps", "512", *TINY_PPO]) == 0
+    run = tmp_path / "toy"
+    for name in ("config.json", "command.txt", "learning_curve.csv", "learning_curve.png",
+                 "model.zip", "final_eval.json", "tb"):
+        assert (run / name).exists(), name
+    assert (run / "checkpoints").is_dir() and (run / "eval").is_dir()
+    config = json.loads((run / "config.json").read_text())
+    assert config["k"] == 6 and config["seed"] == 3 and config["hyperparams"]["n_steps"] == 32
+    assert config["sparse_reward"] is True
+    curve = read_curve(run / "learning_curve.csv")
+    assert [int(r["env_steps"]) for r in curve] == list(range(128, 513, 128))
+    assert [r["eval_success"] != "" for r in curve] == [False, True, False, True]
+
+    final = json.loads((run / "final_eval.json").read_text())
+    assert final["env_steps"] == 512 and final["n_episodes"] == 6
+    assert final["base"]["n_episodes"] == final["tas"]["n_episodes"] == 6
+    assert 0.0 <= final["tas"]["success_rate"] <= 1.0
+    out = capsys.readouterr().out
+    assert "Vanilla-O" in out and "TAS (512 env steps)" in out
+
+    # --resume continues the step count and the learning curve from the run folder's config.
+    assert main(["train", "--log-folder", str(tmp_path), "--name", "toy", "--n-timesteps", "768",
+                 "--resume"]) == 0
+    curve = read_curve(run / "learning_curve.csv")
+    assert [int(r["env_steps"]) for r in curve] == list(range(128, 769, 128))
+    assert [int(r["updates"]) for r in curve] == list(range(1, 7))
+    assert json.loads((run / "final_eval.json").read_text())["env_steps"] == 768
+    assert PPO.load(run / "model.zip").num_timesteps == 768
+    assert len((run / "command.txt").read_text().splitlines()) == 2
+
+
+def test_new_run_refuses_an_existing_folder(tmp_path):
+    args = ["train", *TOY, "--log-folder", str(tmp_path), "--name", "toy", "--n-timesteps", "128",
+            "--eval-freq", "0", "--final-eval-episodes", "0", *TINY_PPO]
+    main(args)
+    with pytest.raises(FileExistsError, match="--resume"):
+        main(args)
+
+
+def test_bad_hyperparameter_names_the_known_ones(tmp_path):
+    with pytest.raises(ValueError, match="unknown PPO hyperparameters"):
+        toy_config(tmp_path, hyperparams={"n_stepz": 3})
+
+
+def test_open_loop_indices_continue_the_chunk_then_replan():
+    np.testing.assert_array_equal(open_loop_indices(np.array([-1, 0, 3, 6, 7]), 8),
+                                  [0, 1, 4, 7, 0])
+
+
+def test_warm_start_clones_the_open_loop_choice(tmp_path):
+    config = toy_config(tmp_path)
+    base = load_base(config.base)
+    venv = make_train_env(config, base)
+    model = PPO("TASPolicy", venv, policy_kwargs=selector_policy_kwargs(config, base),
+                learning_rate=3e-3, seed=0)
+    assert warm_start(model, 512, smoothing=0.0, k=config.k) == 512
+    obs = venv.reset()
+    prev = np.full(4, -1)
+    for _ in range(30):
+        actions, _ = model.predict(obs, deterministic=True)
+        np.testing.assert_array_equal(actions, open_loop_indices(prev, config.k))
+        obs, _, dones, infos = venv.step(actions)
+        prev = np.where(dones, -1, [info["tas_index"] for info in infos])
+
+
+def test_sync_episodes_train_on_exactly_one_episode_per_env(tmp_path):
+    config = toy_config(tmp_path)
+    base = load_base(config.base)
+    venv = make_train_env(config, base)
+    lengths = []
+
+    class Record(SyncEpisodePPO):
+        def train(self):
+            lengths.append(self.rollout_buffer.valid.sum(axis=0))
+            batches = list(self.rollout_buffer.get(16))
+            assert sum(len(b.actions) for b in batches) == self.rollout_buffer.valid.sum()
+            super().train()
+
+    model = Record("TASPolicy", venv, n_steps=20, batch_size=16, n_epochs=1, seed=0)
+    model.learn(81)  # a rollout is at most 4 × 20 steps: at least two updates
+    # ChunkPositionEnv episodes last 10..20 steps: each env contributes one whole episode.
+    assert len(lengths) >= 2
+    for per_env in lengths:
+        assert np.all((per_env >= 10) & (per_env <= 20))
+    episodes = [info["l"] for info in model.ep_info_buffer]
+    assert sorted(episodes) == sorted(np.concatenate(lengths).tolist())
+
+
+def test_sync_episodes_need_n_steps_over_the_time_limit(tmp_path):
+    config = toy_config(tmp_path)
+    venv = make_train_env(config, load_base(config.base))
+    model = SyncEpisodePPO("TASPolicy", venv, n_steps=8, batch_size=16, seed=0)
+    with pytest.raises(RuntimeError, match="n_steps"):
+        model.learn(32)
+
+
+class CoverageRamp(gym.Env):
+    """Coverage rises by 0.1 a step from a start drawn at reset; 5 steps an episode."""
+
+    observation_space = gym.spaces.Box(0, 1, (1,))
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t, self.start = 0, float(self.np_random.uniform(0, 0.5))
+        return np.zeros(1, np.float32), {"coverage": self.start}
+
+    def step(self, action):
+        self.t += 1
+        return (np.zeros(1, np.float32), 0.0, self.t == 5, False,
+                {"coverage": self.start + 0.1 * self.t})
+
+
+def test_potential_shaping_telescopes_to_the_coverage_gained():
+    venv = PotentialShaping(DummyVecEnv([CoverageRamp] * 2), coef=2.0, gamma=1.0)
+    venv.seed(0)
+    venv.reset()
+    returns = np.zeros(2)
+    for _ in range(10):  # two episodes per env, across the auto-reset
+        _, rewards, _, _ = venv.step(np.zeros(2, dtype=np.int64))
+        returns += rewards
+    np.testing.assert_allclose(returns, 2 * 2.0 * 0.5, rtol=1e-5)
