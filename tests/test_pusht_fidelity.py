@@ -15,7 +15,7 @@ from tas_sb3.data import ReplayBuffer, load_pusht_demos
 from tas_sb3.envs import PushTEnv
 from tas_sb3.envs.pusht import replay_open_loop
 from tas_sb3.envs.pusht_geometry import GOAL_POSE, coverage, keypoints_world
-from tas_sb3.envs.pusht_render import PushTRenderer, _line_runs, _quad_spans
+from tas_sb3.envs.pusht_render import PushTRenderer, _line_row_spans, _line_runs, _quad_spans
 
 ZARR = Path(__file__).resolve().parents[1].parent / "shared/data/pusht/pusht_cchi_v7_replay.zarr"
 REPLAY_STEPS = (1, 5, 10, 25, 50)
@@ -136,15 +136,69 @@ def test_render_matches_recorded_images():
     assert mae < 0.02
 
 
-def test_pixels_equal_cv2_resize_of_canvas():
+@pytest.mark.parametrize("size", [96, 160, 480])  # resize tables of 9 / 25 phases, per pixel
+def test_pixels_equal_cv2_resize_of_canvas(size):
     cv2 = pytest.importorskip("cv2")
-    small, canvas = PushTRenderer(96), PushTRenderer(512)
+    small, canvas = PushTRenderer(size), PushTRenderer(512)
     rng = np.random.default_rng(1)
-    for _ in range(40):
+    for _ in range(40 if size == 96 else 10):
         agent = rng.uniform(-5, 517, 2)  # the agent may leave the arena
         block = (*rng.uniform(60, 450, 2), rng.uniform(-7, 7))
-        expected = cv2.resize(canvas.render(agent, block), (96, 96))
+        expected = cv2.resize(canvas.render(agent, block), (size, size))
         np.testing.assert_array_equal(small.render(agent, block), expected)
+
+
+def _scene_walk(rng: np.random.Generator, n: int):
+    """Agent and block poses as an episode sees them: small pushes, sub-pixel drifts, rotations
+    through 45° and axis-aligned poses, jumps (resets), the walls and leaving the canvas."""
+    block = np.array([256.0, 300.0, 0.0])
+    for i in range(n):
+        kind = i % 10
+        if kind == 0:
+            block = np.array([*rng.uniform(60, 450, 2), rng.uniform(-7, 7)])
+        elif kind == 1:
+            block = np.array([*rng.uniform(-90, 600, 2), rng.uniform(-7, 7)])
+        elif kind == 2:
+            block = np.array([*rng.uniform(60, 450, 2), rng.choice([0, 0.5, 1, 1.5]) * np.pi])
+        elif kind == 3:
+            block = block + rng.normal(0, [0.05, 0.05, 1e-4])
+        else:
+            block = block + rng.normal(0, [2, 2, 0.03])
+        yield rng.uniform(-20, 532, 2), tuple(block)
+
+
+@pytest.mark.parametrize("size", [96, 512])
+def test_incremental_render_equals_fresh_render(size):
+    """The kept block layer (skipped when the rounded geometry is unchanged, repainted over the
+    old and new boxes otherwise) gives what a renderer drawing the scene from scratch gives."""
+    rng = np.random.default_rng(2)
+    renderer = PushTRenderer(size)
+    for agent, block in _scene_walk(rng, 120 if size == 96 else 30):
+        np.testing.assert_array_equal(renderer.render(agent, block),
+                                      PushTRenderer(size).render(agent, block))
+
+
+def test_line_row_spans_match_pygame_walk():
+    rng = np.random.default_rng(3)
+    for i in range(400):
+        p1 = rng.integers(10, 90, 2)
+        if i % 5 == 0:  # horizontal, vertical and 45° lines
+            p1 = rng.integers(30, 70, 2)
+            p2 = p1 + [(25, 0), (0, -25), (-25, 25), (17, 17)][i // 5 % 4]
+        else:
+            p2 = rng.integers(10, 90, 2)
+        if (p1 == p2).all():
+            continue
+        expected = np.zeros((100, 100), bool)
+        steep = abs(p2 - p1)[0] <= abs(p2 - p1)[1]
+        for x, y in _bresenham(*p1.tolist(), *p2.tolist()):
+            if steep:
+                expected[y, x - 1 : x + 3] = True
+            else:
+                expected[y - 1 : y + 3, x] = True
+        lo, hi = _line_row_spans(p1[None].astype(np.float32), p2[None].astype(np.float32),
+                                 np.arange(100, dtype=np.float32))
+        np.testing.assert_array_equal(_spans_to_mask(lo[0], hi[0], 100), expected)
 
 
 def _bresenham(x1: int, y1: int, x2: int, y2: int) -> list[tuple[int, int]]:
