@@ -162,3 +162,19 @@ def test_replay_command(capsys):
     assert "block error" in out and "final coverage" in out
     assert main(["replay", "999"]) == 2
     assert "out of range" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("obs_type", ["state", "keypoints"])
+def test_observations_stay_in_space_when_pushed_hard(obs_type):
+    # Bang-bang targets tunnel the block through the thin walls (as in the original): keypoints
+    # leave [0, 512]. The observation space must still contain every observation.
+    env = gym.make("tas_sb3/PushT-v0", obs_type=obs_type).unwrapped
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    left_canvas = False
+    for t in range(100):
+        a = rng.choice([0.0, 512.0], size=2) if t % 2 else rng.uniform(0, 512, 2)
+        obs = env.step(a.astype(np.float32))[0]
+        assert env.observation_space.contains(obs), (t, obs)
+        left_canvas |= bool(obs[:-1].min() < 0 or obs[:-1].max() > 512)
+    assert left_canvas

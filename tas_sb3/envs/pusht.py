@@ -261,13 +261,17 @@ def _box_vertices(box: tuple[float, float, float, float]) -> list[tuple[float, f
 
 
 def _observation_space(obs_type: str) -> spaces.Space:
+    # Positions are unbounded: the kinematic agent ignores the walls, and a fast push can tunnel
+    # the block through the thin (radius 2) walls as in the original, putting keypoints at
+    # -40 or 550 px. A [0, 512] box would be violated by real observations.
     pixels = spaces.Box(0, 255, shape=(_OBS_SIZE, _OBS_SIZE, 3), dtype=np.uint8)
-    agent_pos = spaces.Box(0.0, float(CANVAS), shape=(2,), dtype=np.float32)
+    agent_pos = spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float32)
     if obs_type == "state":
-        high = np.array([CANVAS, CANVAS, CANVAS, CANVAS, _TWO_PI], dtype=np.float32)
-        return spaces.Box(np.zeros(5, np.float32), high, dtype=np.float32)
+        low = np.array([-np.inf] * 4 + [0.0], dtype=np.float32)
+        high = np.array([np.inf] * 4 + [_TWO_PI], dtype=np.float32)
+        return spaces.Box(low, high, dtype=np.float32)
     if obs_type == "keypoints":
-        return spaces.Box(0.0, float(CANVAS), shape=(20,), dtype=np.float32)
+        return spaces.Box(-np.inf, np.inf, shape=(20,), dtype=np.float32)
     if obs_type == "pixels":
         return pixels
     return spaces.Dict({"pixels": pixels, "agent_pos": agent_pos})
