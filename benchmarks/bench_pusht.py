@@ -85,19 +85,25 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n-steps", type=int, default=20_000, help="steps per measurement")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (best kept)")
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     actions = rng.uniform(0, 512, size=(args.n_steps, 2)).astype(np.float32)
-    bare = bare_physics(actions)
-    print(f"{'workload':<34}{'steps/s':>10}{'× bare':>9}")
-    print(f"{'bare pymunk physics':<34}{bare:>10,.0f}{1.0:>9.2f}")
+    workloads = {"bare pymunk physics": lambda: bare_physics(actions)}
     for obs_type in ("state", "keypoints", "pixels", "pixels_agent_pos"):
-        rate = env_rate(obs_type, actions, args.seed)
-        print(f"{obs_type + ' (random actions)':<34}{rate:>10,.0f}{rate / bare:>9.2f}")
+        workloads[f"{obs_type} (random actions)"] = (
+            lambda o=obs_type: env_rate(o, actions, args.seed))
     for obs_type in ("state", "pixels"):
-        rate = replay_rate(obs_type, args.n_steps)
-        print(f"{obs_type + ' (demo replay)':<34}{rate:>10,.0f}{rate / bare:>9.2f}")
-
+        workloads[f"{obs_type} (demo replay)"] = lambda o=obs_type: replay_rate(o, args.n_steps)
+    # Interleaved rounds, best of each: a busy machine slows single runs, never speeds them up.
+    best = dict.fromkeys(workloads, 0.0)
+    for _ in range(args.rounds):
+        for name, run in workloads.items():
+            best[name] = max(best[name], run())
+    bare = best["bare pymunk physics"]
+    print(f"{'workload':<34}{'steps/s':>10}{'× bare':>9}")
+    for name, rate in best.items():
+        print(f"{name:<34}{rate:>10,.0f}{rate / bare:>9.2f}")
 
 if __name__ == "__main__":
     main()
