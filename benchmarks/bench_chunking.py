@@ -2,8 +2,9 @@
 
     .venv/bin/python benchmarks/bench_chunking.py [--archs mlp cvae] [--threads 1]
 
-Each architecture uses its default (paper) config on PushT keypoints (obs 20, c = 2). The
-latency is the median wall time of one call (numpy in, numpy out). The BC memory is the peak
+Each architecture uses its default (paper) config on PushT keypoints (obs 20, c = 2); the
+diffusion policy is timed once per DDIM step count (``--diffusion-steps``). The latency is the
+median wall time of one call (numpy in, numpy out). The BC memory is the peak
 resident set size of a fresh process that loads the demonstrations and trains ``--bc-steps``
 steps at batch 256.
 """
@@ -58,6 +59,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=50)
     parser.add_argument("--bc-steps", type=int, default=200)
+    parser.add_argument("--diffusion-steps", type=int, nargs="+", default=[5, 10, 20])
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     rows = []
@@ -69,11 +71,19 @@ def main() -> None:
         n_params = sum(p.numel() for p in policy.parameters())
         child = subprocess.run([sys.executable, "-c", _BC_CHILD, arch, str(args.bc_steps)],
                                capture_output=True, text=True, check=True)
-        rows.append({"arch": arch, "params": n_params, "horizon": config.horizon,
-                     "latency_b1_ms": round(latency_ms(policy, 1, args.repeats), 3),
-                     "latency_b256_ms": round(latency_ms(policy, 256, args.repeats), 3),
-                     "bc_peak_rss_mb": round(float(child.stdout.split()[-1]), 1)})
-        print(json.dumps(rows[-1]), flush=True)
+        peak_mb = round(float(child.stdout.split()[-1]), 1)
+        # Sampler step counts only exist for diffusion; the others are timed once.
+        variants = args.diffusion_steps if hasattr(config, "num_inference_steps") else [None]
+        for steps in variants:
+            if steps is not None:
+                config.num_inference_steps = steps
+            repeats = args.repeats if steps is None else max(3, args.repeats // steps)
+            rows.append({"arch": arch, "sampler_steps": steps, "params": n_params,
+                         "horizon": config.horizon,
+                         "latency_b1_ms": round(latency_ms(policy, 1, repeats), 3),
+                         "latency_b256_ms": round(latency_ms(policy, 256, repeats), 3),
+                         "bc_peak_rss_mb": peak_mb})
+            print(json.dumps(rows[-1]), flush=True)
 
 
 if __name__ == "__main__":

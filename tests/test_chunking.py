@@ -19,6 +19,7 @@ from tas_sb3.chunking import (
     MLPPolicy,
     TorchChunkingPolicy,
     VQBeTConfig,
+    available_checkpoints,
     check_chunk,
     check_chunking_policy,
 )
@@ -226,3 +227,14 @@ def test_corrupt_or_mismatched_checkpoint_is_a_clear_error(tmp_path):
         load_chunking_policy(path)
     with pytest.raises(FileNotFoundError, match="shipped"):
         load_chunking_policy("no-such-checkpoint")
+
+
+@pytest.mark.parametrize("name", ["pusht-keypoints-mlp", "pusht-keypoints-cvae",
+                                  "pusht-keypoints-vqbet"])
+def test_shipped_checkpoints_load_by_name(name):
+    assert name in available_checkpoints()
+    policy = load_chunking_policy(name)
+    assert policy.metadata["task"] == "pusht-keypoints"
+    assert policy.metadata["eval"]["open-loop"]["n_episodes"] >= 500
+    chunk = policy.predict_chunk(np.full((3, policy.obs_horizon, 20), 256.0))
+    assert chunk.shape == (3, policy.horizon, 2) and policy.horizon in (8, 32)

@@ -2,10 +2,11 @@
 
 One window per demonstration step ``t``: the observations ``t-c+1 .. t`` and the actions
 ``t .. t+l-1``, both clamped to the episode, i.e. padded by repeating the first observation and
-the last action, as Diffusion Policy does. As there, ``pad_after`` caps the repeated actions of a
-window (Diffusion Policy: ``n_action_steps - 1``): without a cap the last ``l - 1`` steps of every
-episode teach "stand still", which a policy then does next to the goal. Episodes are split into
-training and validation ones.
+the last action, as Diffusion Policy does. ``pad_after`` can cap the repeated actions of a window as
+Diffusion Policy does (``n_action_steps - 1``), dropping the windows of the last steps of each
+episode; with l = 32 that drops the final pushes, and on PushT keypoints an MLP cloned that way
+(``pad_after=7``) succeeded 2% of the time open-loop after 10k steps, so the default keeps every
+window. Episodes are split into training and validation ones.
 
 A run folder holds::
 
@@ -68,7 +69,7 @@ class BCConfig:
     """Steps between resumable checkpoints."""
     early_step: int = 2_000
     """Step whose checkpoint is kept as ``early/`` (a weak policy of the same run)."""
-    pad_after: int | None = 7
+    pad_after: int | None = None
     """Most repeated last actions in a window; later windows are dropped (``None``: l - 1)."""
     export: str = "last"
     """Which checkpoint becomes ``policy/``: ``"last"`` or ``"best_val"``. On PushT the
