@@ -109,19 +109,7 @@ def ppo_steps_per_second(venv: VecEnv, base, config: TASTrainConfig, ppo: dict,
     return model.num_timesteps / (time.perf_counter() - start)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--base", default="pusht-keypoints-mlp",
-                        help="MLP base: shipped name or checkpoint folder")
-    parser.add_argument("--steps", type=int, default=300, help="vec steps per rollout timing")
-    parser.add_argument("--ppo-timesteps", type=int, default=64 * 128 * 6)
-    parser.add_argument("--skip-memory", action="store_true")
-    args = parser.parse_args()
-    torch.set_num_threads(1)
-    base = load_base(args.base)
-    config = TASTrainConfig.for_env(base=args.base)
-    n = 64
-
+def rollout_overhead(base, config: TASTrainConfig, n: int, steps: int) -> None:
     tas_venv = TASVecEnvWrapper(DummyVecEnv([pusht] * n), base, k=config.k)
     model = PPO(config.policy, tas_venv, policy_kwargs=selector_policy_kwargs(config, base),
                 device="cpu", seed=0)
@@ -129,12 +117,14 @@ def main() -> None:
         closed_loop_step(DummyVecEnv([pusht] * n), base),
         selector_step(tas_venv, model, execute=False),
         selector_step(TASVecEnvWrapper(DummyVecEnv([pusht] * n), base, k=config.k), model),
-        n=args.steps)
+        n=steps)
     print(f"1. rollout, {n} envs: closed-loop {n / t_closed:,.0f} steps/s; TAS with the "
           f"selector's forward pass, same trajectories {n / t_same:,.0f} steps/s -> "
           f"{t_same / t_closed:.2f}x (goal <= 1.15x); executing the selector's choices "
           f"{n / t_chosen:,.0f} steps/s -> {t_chosen / t_closed:.2f}x")
 
+
+def batching_gain(base, config: TASTrainConfig, n: int, steps: int) -> None:
     keypoints = np.random.default_rng(0).uniform(0, 512, (n, base.obs_horizon, 20))
     for label, make in (("PushT", pusht), ("toy env", ChunkPositionEnv)):
         toy = make is ChunkPositionEnv
@@ -145,24 +135,44 @@ def main() -> None:
         single = DummyVecEnv([lambda make=make, policy=policy: TASWrapper(make(), policy,
                                                                           k=config.k)] * n)
         t_batched, t_single = seconds_per_step(selector_step(batched, None),
-                                               selector_step(single, None), n=args.steps)
+                                               selector_step(single, None), n=steps)
         if toy:
             t_base_batched, t_base_one = seconds_per_step(
                 lambda: base.predict_chunk(keypoints), lambda: base.predict_chunk(keypoints[:1]),
-                n=args.steps)
+                n=steps)
             t_batched, t_single = t_batched + t_base_batched, t_single + n * t_base_one
         print(f"2. {label}, {n} envs: TASVecEnvWrapper {n / t_batched:,.0f} steps/s, "
               f"DummyVecEnv of TASWrappers {n / t_single:,.0f} steps/s -> "
               f"{t_single / t_batched:.1f}x (goal >= 5x)")
 
-    ppo_venv = TASVecEnvWrapper(DummyVecEnv([pusht] * n), base, k=config.k)
-    ours = ppo_steps_per_second(ppo_venv, base, config, config.ppo_kwargs, args.ppo_timesteps)
-    sb3 = ppo_steps_per_second(ppo_venv, base, config, {}, 64 * 2048)
-    print(f"3. PPO learn(), {n} envs: trainer settings {ours:,.0f} env steps/s "
-          f"(n_steps {config.ppo_kwargs['n_steps']}, batch {config.ppo_kwargs['batch_size']}, "
-          f"{config.ppo_kwargs['n_epochs']} epochs; goal >= 6,000), SB3 defaults {sb3:,.0f}")
 
-    if not args.skip_memory:
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--base", default="pusht-keypoints-mlp",
+                        help="MLP base: shipped name or checkpoint folder")
+    parser.add_argument("--steps", type=int, default=300, help="vec steps per rollout timing")
+    parser.add_argument("--ppo-timesteps", type=int, default=64 * 128 * 6)
+    parser.add_argument("--parts", type=int, nargs="+", default=[1, 2, 3, 4],
+                        help="which measurements to run")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    base = load_base(args.base)
+    config = TASTrainConfig.for_env(base=args.base)
+    n = 64
+
+    if 1 in args.parts:
+        rollout_overhead(base, config, n, args.steps)
+    if 2 in args.parts:
+        batching_gain(base, config, n, args.steps)
+    if 3 in args.parts:
+        ppo_venv = TASVecEnvWrapper(DummyVecEnv([pusht] * n), base, k=config.k)
+        ours = ppo_steps_per_second(ppo_venv, base, config, config.ppo_kwargs,
+                                    args.ppo_timesteps)
+        sb3 = ppo_steps_per_second(ppo_venv, base, config, {}, 64 * 2048)
+        print(f"3. PPO learn(), {n} envs: trainer settings {ours:,.0f} env steps/s (n_steps "
+              f"{config.ppo_kwargs['n_steps']}, batch {config.ppo_kwargs['batch_size']}, "
+              f"{config.ppo_kwargs['n_epochs']} epochs; goal >= 6,000), SB3 defaults {sb3:,.0f}")
+    if 4 in args.parts:
         with tempfile.TemporaryDirectory() as folder:
             out = subprocess.run([sys.executable, "-c", _MEMORY_CHILD, args.base, folder],
                                  capture_output=True, text=True, check=True).stdout

@@ -27,11 +27,12 @@ from gymnasium import spaces
 from sb3_contrib import MaskablePPO
 from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
 from stable_baselines3 import A2C, PPO
-from stable_baselines3.common.distributions import Distribution
+from stable_baselines3.common.distributions import CategoricalDistribution, Distribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
+from torch.distributions import Categorical
 from torch.nn import functional as F
 
 __all__ = [
@@ -354,7 +355,13 @@ class _SelectorHooks:
                       action_masks: np.ndarray | torch.Tensor | None = None) -> Distribution:
         candidates, valid = self.layout.split(pi_features)
         logits = self.selector(pi_features, candidates).masked_fill(~valid, MASKED_LOGIT)
-        dist = self.action_dist.proba_distribution(action_logits=logits)
+        if isinstance(self.action_dist, CategoricalDistribution):
+            # What proba_distribution does, minus torch's argument validation: these logits are
+            # finite by construction, and the check costs as much as the selector's forward pass.
+            self.action_dist.distribution = Categorical(logits=logits, validate_args=False)
+            dist = self.action_dist
+        else:
+            dist = self.action_dist.proba_distribution(action_logits=logits)
         if action_masks is not None:
             dist.apply_masking(action_masks)
         return dist

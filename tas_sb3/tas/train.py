@@ -187,9 +187,12 @@ class TASTrainConfig:
     @classmethod
     def for_env(cls, env: str = "tas_sb3/PushT-v0", obs_type: str | None = "keypoints",
                 **overrides: Any) -> TASTrainConfig:
-        """A config with the env's preset (see :data:`PRESETS`) under ``overrides``."""
+        """A config with the env's preset (see :data:`PRESETS`) under ``overrides``; PPO
+        ``hyperparams`` are merged key by key."""
         preset = PRESETS.get(f"{env}:{obs_type}", {})
-        return cls(env=env, obs_type=obs_type, **{**preset, **overrides})
+        hyperparams = {**preset.get("hyperparams", {}), **overrides.pop("hyperparams", {})}
+        return cls(env=env, obs_type=obs_type, **{**preset, **overrides,
+                                                  "hyperparams": hyperparams})
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TASTrainConfig:
@@ -496,7 +499,8 @@ class TrainMonitor(BaseCallback):
         wall = self.wall_offset + time.time() - self.wall_start
         sps = (steps - self.steps_at_start) / max(time.time() - self.wall_start, 1e-9)
         success = self.model.ep_success_buffer
-        rolling = float(np.mean(success)) if success else math.nan
+        # The first episodes to end are the quick successes: no rate until ten have ended.
+        rolling = float(np.mean(success)) if len(success) >= 10 else math.nan
         row: dict[str, Any] = {"env_steps": steps, "updates": self.updates,
                                "decisions": self.decisions,
                                "wall_time_s": round(wall, 1), "rolling_success": rolling,
@@ -565,7 +569,7 @@ def plot_learning_curve(run_dir: Path, base_success: float | None = None) -> Pat
         ax.axhline(100 * base_success, color="grey", ls="--", label="base, Vanilla-O")
     ax.set(xlabel="env steps", ylabel="success rate (%)", ylim=(0, 100), title=run_dir.name)
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right")
+    ax.legend(loc="upper left")
     fig.tight_layout()
     path = run_dir / "learning_curve.png"
     fig.savefig(path, dpi=120)
@@ -613,7 +617,10 @@ def train(config: TASTrainConfig, resume: bool = False, command: str | None = No
     if resume and ckpt is None:
         raise FileNotFoundError(f"{run_dir} has no checkpoint to resume from")
     if ckpt is not None:
-        model = algo.load(ckpt, env=venv, device="cpu")
+        # The env's current spaces: bounds may change between versions of an env (the selector
+        # reads none of them); a change of shape still fails when the weights are loaded.
+        spaces = {"observation_space": venv.observation_space, "action_space": venv.action_space}
+        model = algo.load(ckpt, env=venv, device="cpu", custom_objects=spaces)
         console.print(f"resuming {run_dir} from {ckpt.name} ({model.num_timesteps:,} env steps)")
     else:
         ppo = config.ppo_kwargs
