@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnvWrapper
 
@@ -15,14 +14,6 @@ from tas_sb3.tas.agent import ship_selector
 from tas_sb3.tas.train import TASTrainConfig, train
 
 K = 5
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 class RecordRaw(VecEnvWrapper):

@@ -25,14 +25,6 @@ K = 6
 POLICIES = ["TASPolicy", "ImplicitMLPSelectorPolicy", "ExplicitMLPSelectorPolicy"]
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def make_venv(n_envs: int = 8) -> TASVecEnvWrapper:
     return TASVecEnvWrapper(DummyVecEnv([ChunkPositionEnv] * n_envs),
                             StepStampChunkPolicy(horizon=10), k=K)

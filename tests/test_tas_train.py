@@ -6,7 +6,6 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
-import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -25,14 +24,6 @@ from tas_sb3.tas.train import (
 TOY = ["--env", "tas_sb3/ChunkPositionToy-v0", "--obs-type", "none",
        "--base", "tas_sb3.envs.toy:StepStampChunkPolicy", "--k", "6", "--n-envs", "4"]
 TINY_PPO = ["--hyperparams", "n_steps:32", "batch_size:64", "n_epochs:2"]
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def toy_config(tmp_path, **overrides) -> TASTrainConfig:

@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from pathlib import Path
-from typing import Any
+
+from tas_sb3.commands import parse_key_values
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -35,19 +35,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _parse_overrides(items: list[str]) -> dict[str, Any]:
-    overrides = {}
-    for item in items:
-        key, sep, value = item.partition(":")
-        if not sep:
-            raise SystemExit(f"--hyperparams expects KEY:VALUE, got {item!r}")
-        try:
-            overrides[key] = json.loads(value)
-        except json.JSONDecodeError:
-            overrides[key] = value
-    return overrides
-
-
 def run(args: argparse.Namespace) -> int:
     from tas_sb3.chunking import ARCHITECTURES, MinMaxNormalizer
     from tas_sb3.chunking.bc import BCConfig, train_bc
@@ -55,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
 
     task = get_task(args.env)
     policy_cls = ARCHITECTURES[args.arch]
-    overrides = _parse_overrides(args.hyperparams)
+    overrides = parse_key_values(args.hyperparams)
     bc_fields = {f.name for f in dataclasses.fields(BCConfig)}
     policy_fields = {f.name for f in dataclasses.fields(policy_cls.config_class)}
     unknown = sorted(set(overrides) - bc_fields - policy_fields)

@@ -15,10 +15,10 @@ episodes; everything lands in ``<log-folder>/<name>/`` (see ``tas_sb3.tas.train`
 from __future__ import annotations
 
 import argparse
-import json
 import shlex
 from pathlib import Path
-from typing import Any
+
+from tas_sb3.commands import parse_key_values
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -52,20 +52,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true",
                    help="continue --name from its latest checkpoint (only --n-timesteps applies)")
     p.set_defaults(func=run)
-
-
-def parse_key_values(items: list[str]) -> dict[str, Any]:
-    """``["a:1", "b:[64, 64]", "c:text"]`` -> ``{"a": 1, "b": [64, 64], "c": "text"}``."""
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, value = item.partition(":")
-        if not sep:
-            raise SystemExit(f"--hyperparams expects KEY:VALUE, got {item!r}")
-        try:
-            out[key] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key] = value
-    return out
 
 
 def run(args: argparse.Namespace) -> int:
