@@ -24,7 +24,13 @@ import gymnasium as gym
 from stable_baselines3 import PPO
 
 from tas_sb3.executors.tas import TASExecutor
-from tas_sb3.tas.train import TASTrainConfig, latest_checkpoint, load_base, make_env
+from tas_sb3.tas.train import (
+    TASTrainConfig,
+    latest_checkpoint,
+    load_base,
+    make_env,
+    tas_executor,
+)
 from tas_sb3.tas.wrapper import TASWrapper
 
 __all__ = ["TASAgent", "available_selectors", "load_selector", "ship_selector"]
@@ -60,12 +66,7 @@ class TASAgent:
 
     def executor(self, deterministic: bool = True) -> TASExecutor:
         """The selector on the evaluation runner's interface (argmax by default)."""
-        env = self.make_env()
-        executor = TASExecutor(self.model, self.base, env.observation_space, env.action_space,
-                               k=self.k, prev_index=self.config.prev_index,
-                               deterministic=deterministic)
-        env.close()
-        return executor
+        return tas_executor(self.model, self.base, self.config, deterministic)
 
 
 def _shipped_root() -> Path:

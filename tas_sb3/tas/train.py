@@ -65,6 +65,7 @@ __all__ = [
     "load_base",
     "make_env",
     "make_train_env",
+    "tas_executor",
     "train",
 ]
 
@@ -637,7 +638,7 @@ def train(config: TASTrainConfig, resume: bool = False, command: str | None = No
                           f"{model.num_timesteps:,} env steps")
 
     def evaluate_selector(steps: int) -> EvalResult:
-        result = evaluate(_executor(model, base, config), lambda: make_env(config),
+        result = evaluate(tas_executor(model, base, config), lambda: make_env(config),
                           config.eval_episodes, n_envs=min(50, config.eval_episodes),
                           base_seed=config.eval_seed, name="tas", progress=False)
         result.save(run_dir / "eval" / f"step_{steps}")
@@ -660,10 +661,13 @@ def train(config: TASTrainConfig, resume: bool = False, command: str | None = No
     return final
 
 
-def _executor(model: PPO, base: Any, config: TASTrainConfig) -> TASExecutor:
+def tas_executor(model: PPO, base: Any, config: TASTrainConfig,
+                 deterministic: bool = True) -> TASExecutor:
+    """The selector ``model`` over ``base`` on the runner's executor interface, as trained."""
     probe = make_env(config)
     executor = TASExecutor(model, base, probe.observation_space, probe.action_space,
-                           k=config.k, prev_index=config.prev_index)
+                           k=config.k, prev_index=config.prev_index,
+                           deterministic=deterministic)
     probe.close()
     return executor
 
@@ -675,7 +679,7 @@ def final_evaluation(model: PPO, base: Any, config: TASTrainConfig,
     n = config.final_eval_episodes
     results = {}
     for key, executor in (("base", OpenLoopExecutor(base, n_action_steps=config.k)),
-                          ("tas", _executor(model, base, config))):
+                          ("tas", tas_executor(model, base, config))):
         result = evaluate(executor, lambda: make_env(config), n, n_envs=min(50, n),
                           base_seed=config.eval_seed, name=key)
         result.save(config.run_dir / "final_eval" / key)
