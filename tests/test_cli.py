@@ -1,7 +1,10 @@
 """The ``tas-sb3`` entry point."""
 
+import json
 import subprocess
 import sys
+
+import pytest
 
 from tas_sb3.cli import main
 
@@ -20,3 +23,29 @@ def test_console_script_runs():
                           text=True, check=False)
     assert proc.returncode == 0, proc.stderr
     assert "usage: tas-sb3" in proc.stdout
+
+
+def test_eval_prints_one_table_for_all_baselines_and_tas(tmp_path, capsys):
+    out = tmp_path / "ev"
+    assert main(["eval", "--selector", "pusht-keypoints-mlp-tas", "--executors", "open-loop",
+                 "closed-loop", "ema", "tas", "--episodes", "2", "--n-envs", "2",
+                 "--out", str(out)]) == 0
+    rows = json.loads((out / "summary.json").read_text())
+    assert [r["name"] for r in rows] == ["open-loop", "closed-loop", "ema", "tas"]
+    assert all(r["n_episodes"] == 2 for r in rows)
+    md = (out / "summary.md").read_text()
+    assert "pusht-keypoints-mlp on pusht-keypoints" in md and md.count("\n| ") == 5
+    assert (out / "tas" / "episodes.json").is_file()
+    assert "Vanilla" not in capsys.readouterr().err
+
+
+def test_eval_bid_uses_the_recorded_weak_checkpoint_and_refuses_the_mlp(tmp_path):
+    out = tmp_path / "bid"
+    assert main(["eval", "--policy", "pusht-keypoints-cvae", "--executors", "bid-o", "bid-c",
+                 "--episodes", "1", "--n-envs", "1", "--bid-samples", "6",
+                 "--out", str(out)]) == 0
+    assert [r["name"] for r in json.loads((out / "summary.json").read_text())] == \
+        ["bid-o", "bid-c"]
+    with pytest.raises(SystemExit, match="deterministic"):
+        main(["eval", "--policy", "pusht-keypoints-mlp", "--executors", "bid-o",
+              "--episodes", "1"])

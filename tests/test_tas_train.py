@@ -46,6 +46,8 @@ def test_train_run_folder_resume_and_evaluation(tmp_path, capsys):
                  "model.zip", "final_eval.json", "tb"):
         assert (run / name).exists(), name
     assert (run / "checkpoints").is_dir() and (run / "eval").is_dir()
+    best = json.loads((run / "best_model.json").read_text())
+    assert best["env_steps"] in (256, 512) and (run / "best_model.zip").is_file()
     config = json.loads((run / "config.json").read_text())
     assert config["k"] == 6 and config["seed"] == 3 and config["hyperparams"]["n_steps"] == 32
     assert config["sparse_reward"] is True
@@ -82,6 +84,21 @@ def test_new_run_refuses_an_existing_folder(tmp_path):
 def test_bad_hyperparameter_names_the_known_ones(tmp_path):
     with pytest.raises(ValueError, match="unknown PPO hyperparameters"):
         toy_config(tmp_path, hyperparams={"n_stepz": 3})
+
+
+def test_linear_learning_rate_decays_to_zero_over_the_run(tmp_path):
+    assert main(["train", *TOY, "--log-folder", str(tmp_path), "--name", "lin",
+                 "--n-timesteps", "256", "--eval-freq", "0", "--final-eval-episodes", "0",
+                 "--hyperparams", "n_steps:32", "batch_size:64", "n_epochs:1",
+                 "learning_rate:lin_0.002"]) == 0
+    model = PPO.load(tmp_path / "lin" / "model.zip")
+    assert model.lr_schedule(1.0) == pytest.approx(0.002)
+    assert model.lr_schedule(0.25) == pytest.approx(0.0005)
+    # The last update ran at progress 1 - 256/256: SB3 set the optimizer's rate to 0.
+    assert model.policy.optimizer.param_groups[0]["lr"] == pytest.approx(0.0)
+    for bad in ("fast", "lin_x", -1.0):
+        with pytest.raises(ValueError, match="learning_rate"):
+            toy_config(tmp_path, hyperparams={"learning_rate": bad})
 
 
 def test_open_loop_indices_continue_the_chunk_then_replan():

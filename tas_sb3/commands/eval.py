@@ -1,13 +1,20 @@
-"""``tas-sb3 eval``: run a chunking policy with one or more executors and report the metrics.
+"""``tas-sb3 eval``: run one base with any set of executors and print one table.
 
 Example::
 
-    tas-sb3 eval --policy pusht-keypoints-mlp --executor open-loop closed-loop \\
-        --episodes 500 --out runs/eval/mlp
+    tas-sb3 eval --policy pusht-keypoints-cvae \\
+        --executors open-loop closed-loop ema bid-o bid-c tas \\
+        --selector runs/tas/my-cvae-run --episodes 500 --out runs/eval/cvae
 
-prints a table (success rate with its 95% Wilson interval, mean max coverage, speed,
-acceleration, length) and writes ``summary.json``/``summary.csv`` plus a per-episode log
-(``<executor>/episodes.json`` and ``.csv``) into ``--out``.
+Executors: ``open-loop`` (Vanilla-O, ``--n-action-steps`` per chunk), ``closed-loop``
+(Vanilla-C), ``ema`` (ACT's temporal ensemble), ``bid-o`` / ``bid-c`` (Bidirectional
+Decoding; the weak policy defaults to the checkpoint's recorded early one), ``tas`` (a trained
+selector, ``--selector``: shipped name or ``tas-sb3 train`` run folder). Every executor plays
+the same episodes (seeds ``--seed`` …) through the one evaluation runner.
+
+Prints the paper's layout (SR with its 95% Wilson interval, MS = mean max coverage, speed,
+acceleration) and, with ``--out``, writes ``summary.md``, ``summary.json``, ``summary.csv`` and a
+per-episode log per executor (``<executor>/episodes.json``, ``.csv``).
 """
 
 from __future__ import annotations
@@ -16,24 +23,57 @@ import argparse
 import csv
 import json
 from pathlib import Path
+from typing import Any
 
-EXECUTOR_NAMES = ("open-loop", "closed-loop")
+EXECUTOR_NAMES = ("open-loop", "closed-loop", "ema", "bid-o", "bid-c", "tas")
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("eval", help="evaluate a chunking policy with executors",
+    p = subparsers.add_parser("eval", help="evaluate a base policy with executors",
                               description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--policy", required=True, help="shipped checkpoint name or checkpoint folder")
+    p.add_argument("--policy", default=None,
+                   help="shipped checkpoint name or folder (default: the selector's base)")
     p.add_argument("--env", default=None,
                    help="task (default: the one recorded in the checkpoint), e.g. pusht-keypoints")
-    p.add_argument("--executor", nargs="+", default=["open-loop"], choices=EXECUTOR_NAMES)
-    p.add_argument("--n-action-steps", type=int, default=8, help="open-loop: actions per chunk")
+    p.add_argument("--executors", "--executor", nargs="+", default=["open-loop"],
+                   choices=EXECUTOR_NAMES, dest="executors")
+    p.add_argument("--n-action-steps", type=int, default=8,
+                   help="open-loop and BID-O: actions per chunk")
+    p.add_argument("--weak-policy", default=None,
+                   help="BID's weak policy (default: the checkpoint's recorded early one)")
+    p.add_argument("--bid-samples", type=int, default=20, help="BID: samples per policy")
+    p.add_argument("--ema-m", type=float, default=0.01, help="EMA: ensemble coefficient m")
+    p.add_argument("--selector", default=None, help="tas: shipped selector or run folder")
     p.add_argument("--episodes", type=int, default=500)
     p.add_argument("--n-envs", type=int, default=50, help="envs stepped together")
     p.add_argument("--seed", type=int, default=100_000, help="seed of episode 0")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    p.add_argument("--out", type=Path, default=None, help="folder for JSON/CSV results")
+    p.add_argument("--out", type=Path, default=None, help="folder for the results")
     p.set_defaults(func=run)
+
+
+def weak_policy_spec(policy_spec: str, policy: Any) -> str | None:
+    """BID's default weak policy: the shipped checkpoint's recorded ``weak`` one, or the
+    ``early/`` folder beside a ``tas-sb3 bc`` export."""
+    recorded = getattr(policy, "metadata", {}).get("weak")
+    if recorded:
+        return str(recorded)
+    early = Path(policy_spec).parent / "early"
+    return str(early) if Path(policy_spec).is_dir() and early.is_dir() else None
+
+
+def markdown_table(title: str, summaries: list[dict[str, Any]]) -> str:
+    """The paper's layout: one row per executor, SR with CI and MS, then smoothness."""
+    lines = [f"### {title}", "",
+             "| executor | SR | 95% CI | MS | speed | accel | length | episodes |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for s in summaries:
+        lines.append(f"| {s['name']} | {100 * s['success_rate']:.1f}% | "
+                     f"[{100 * s['success_ci_low']:.1f}, {100 * s['success_ci_high']:.1f}] | "
+                     f"{s['mean_max_coverage']:.3f} | {s['mean_speed']:.2f} | "
+                     f"{s['mean_acceleration']:.2f} | {s['mean_length']:.1f} | "
+                     f"{s['n_episodes']} |")
+    return "\n".join(lines) + "\n"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -43,28 +83,58 @@ def run(args: argparse.Namespace) -> int:
 
     from tas_sb3.chunking import load_chunking_policy
     from tas_sb3.evaluation import evaluate
-    from tas_sb3.executors import ClosedLoopExecutor, OpenLoopExecutor
+    from tas_sb3.executors import make_executor
     from tas_sb3.tasks import get_task
 
     torch.set_num_threads(args.threads)
-    policy = load_chunking_policy(args.policy)
+    agent = None
+    if "tas" in args.executors:
+        if args.selector is None:
+            raise SystemExit("the tas executor needs --selector (shipped name or run folder)")
+        from tas_sb3.tas.agent import load_selector
+
+        agent = load_selector(args.selector)
+    if args.policy is None and agent is None:
+        raise SystemExit("pass --policy (or --selector, whose base is then evaluated)")
+    policy_spec = args.policy or agent.config.base
+    policy = load_chunking_policy(policy_spec) if args.policy else agent.base
     task_name = args.env or getattr(policy, "metadata", {}).get("task")
     if task_name is None:
         raise SystemExit("the checkpoint records no task: pass --env")
     task = get_task(task_name)
+    weak = None
+    if {"bid-o", "bid-c"} & set(args.executors):
+        if not policy.is_stochastic:
+            raise SystemExit(f"BID samples many chunks per decision; {policy_spec} is "
+                             "deterministic, so BID is undefined for it (the paper omits it)")
+        spec = args.weak_policy or weak_policy_spec(policy_spec, policy)
+        if spec is None:
+            raise SystemExit(f"BID needs a weak policy: {policy_spec} records none; pass "
+                             "--weak-policy (an early checkpoint of the same run)")
+        weak = load_chunking_policy(spec)
+
     console = Console()
     summaries = []
-    for name in args.executor:
-        executor = (OpenLoopExecutor(policy, args.n_action_steps) if name == "open-loop"
-                    else ClosedLoopExecutor(policy))
+    for name in args.executors:
+        if name == "tas":
+            executor = agent.executor()
+        else:
+            try:
+                executor = make_executor(name, policy, n_action_steps=args.n_action_steps,
+                                         weak_policy=weak, ema_m=args.ema_m,
+                                         bid_samples=args.bid_samples)
+            except ValueError as err:
+                raise SystemExit(f"{name}: {err}") from None
         result = evaluate(executor, task.make_env, args.episodes, n_envs=args.n_envs,
-                          base_seed=args.seed)
+                          base_seed=args.seed, name=name)
         summaries.append(result.summary())
         if args.out is not None:
             result.save(args.out / name)
 
-    table = Table(title=f"{args.policy} on {task.name} ({args.episodes} episodes)")
-    for column in ("executor", "SR", "95% CI", "max coverage", "speed", "accel", "length"):
+    title = (f"{policy_spec} on {task.name}: {args.episodes} episodes, seeds "
+             f"{args.seed}..{args.seed + args.episodes - 1}")
+    table = Table(title=title)
+    for column in ("executor", "SR", "95% CI", "MS", "speed", "accel", "length"):
         table.add_column(column, justify="left" if column == "executor" else "right")
     for s in summaries:
         table.add_row(s["name"], f"{100 * s['success_rate']:.1f}%",
@@ -75,6 +145,7 @@ def run(args: argparse.Namespace) -> int:
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "summary.json").write_text(json.dumps(summaries, indent=2) + "\n")
+        (args.out / "summary.md").write_text(markdown_table(title, summaries))
         with (args.out / "summary.csv").open("w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=list(summaries[0]))
             writer.writeheader()

@@ -37,13 +37,22 @@ class OpenLoopExecutor(Executor):
         # Every env needs a chunk at its first step.
         self.position = np.full(n_envs, self.n_action_steps, dtype=np.int64)
 
+    def plan(self, histories: np.ndarray, envs: np.ndarray, start: np.ndarray) -> np.ndarray:
+        """The chunks ``envs`` execute next, given their histories (``start``: a new episode).
+
+        ``self.chunks[envs]`` and ``self.position[envs]`` still hold the previous decision and
+        how many of its actions were executed; decoders such as BID read them.
+        """
+        return self.predict_chunks(histories)
+
     def act(self, obs: Any, episode_start: Any) -> np.ndarray:
         obs, start = self._check_batch(obs, episode_start)
         histories = self.history.push(obs, start)
         replan = start | (self.position >= self.n_action_steps)
         if replan.any():
-            self.chunks[replan] = self.predict_chunks(histories[replan])
-            self.position[replan] = 0
+            envs = np.flatnonzero(replan)
+            self.chunks[envs] = self.plan(histories[envs], envs, start[envs])
+            self.position[envs] = 0
         actions = self.chunks[np.arange(self.n_envs), self.position]
         self.position += 1
         return actions

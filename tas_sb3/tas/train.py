@@ -11,6 +11,7 @@ A run folder ``<log_folder>/<name>/`` holds everything needed to reproduce or co
     command.txt          the command line(s) that produced it
     checkpoints/         step_<env steps>.zip, SB3 format (``--resume`` continues from the last)
     model.zip            the final selector
+    best_model.zip       the selector of the best periodic evaluation (+ best_model.json)
     learning_curve.csv   per PPO update: env steps, wall time, rolling and evaluation success
     learning_curve.png   the same, plotted
     final_eval.json      base (Vanilla-O) and TAS summaries over ``final_eval_episodes``
@@ -40,7 +41,7 @@ from rich.table import Table
 from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import DictRolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.utils import obs_as_tensor, set_random_seed
+from stable_baselines3.common.utils import LinearSchedule, obs_as_tensor, set_random_seed
 from stable_baselines3.common.vec_env import (
     DummyVecEnv,
     SubprocVecEnv,
@@ -181,6 +182,7 @@ class TASTrainConfig:
         unknown = sorted(set(self.hyperparams) - _PPO_KEYS)
         if unknown:
             raise ValueError(f"unknown PPO hyperparameters {unknown}; known: {sorted(_PPO_KEYS)}")
+        learning_rate_schedule(self.ppo_kwargs["learning_rate"])  # fails early on a bad value
         if self.name is None:
             env = self.env.split("/")[-1] + (f"-{self.obs_type}" if self.obs_type else "")
             self.name = f"{env}-{self.policy}-k{self.k}-s{self.seed}-{time.strftime('%m%d-%H%M%S')}"
@@ -220,12 +222,30 @@ class TASTrainConfig:
 
     @property
     def ppo_kwargs(self) -> dict[str, Any]:
+        """PPO's keywords as saved (``learning_rate`` may still be a ``"lin_<start>"`` string)."""
         return {**DEFAULT_PPO, **self.hyperparams}
 
 
 _PPO_KEYS = {"learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda",
              "clip_range", "clip_range_vf", "normalize_advantage", "ent_coef", "vf_coef",
              "max_grad_norm", "target_kl", "stats_window_size"}
+
+
+def learning_rate_schedule(value: float | str) -> float | LinearSchedule:
+    """A float, or ``"lin_<start>"`` (rl-zoo's spelling): linear decay from ``start`` to 0 over
+    the run's env steps (SB3 measures progress over the whole run, resumes included)."""
+    if isinstance(value, str):
+        head, _, start = value.partition("_")
+        try:
+            if head != "lin":
+                raise ValueError
+            return LinearSchedule(float(start), 0.0, 1.0)
+        except ValueError:
+            raise ValueError(f"learning_rate must be a number or 'lin_<start>' (e.g. "
+                             f"'lin_3e-4'), got {value!r}") from None
+    if not value > 0:
+        raise ValueError(f"learning_rate must be > 0, got {value}")
+    return float(value)
 
 
 # --- building blocks ------------------------------------------------------------------------
@@ -471,6 +491,7 @@ class TrainMonitor(BaseCallback):
         self.steps_at_start = 0
         self.next_eval = self.next_checkpoint = 0
         self.last_eval = ""
+        self.best_eval = -1.0
 
     def _on_training_start(self) -> None:
         self.steps_at_start = self.num_timesteps
@@ -480,6 +501,8 @@ class TrainMonitor(BaseCallback):
         if rows:
             self.wall_offset = float(rows[-1]["wall_time_s"])
             self.decisions, self.updates = int(rows[-1]["decisions"]), int(rows[-1]["updates"])
+            evals = [float(r["eval_success"]) for r in rows if r["eval_success"] != ""]
+            self.best_eval = max(evals, default=-1.0)
         freq_eval, freq_ckpt = self.config.eval_freq, self.config.checkpoint_freq
         self.next_eval = (self.num_timesteps // freq_eval + 1) * freq_eval if freq_eval else 0
         self.next_checkpoint = (self.num_timesteps // freq_ckpt + 1) * freq_ckpt
@@ -512,6 +535,15 @@ class TrainMonitor(BaseCallback):
                        eval_ci_high=summary["success_ci_high"])
             self.logger.record("eval/success_rate", summary["success_rate"])
             self.last_eval = f" eval {100 * summary['success_rate']:.1f}%"
+            if summary["success_rate"] > self.best_eval:
+                # Chosen on the evaluation seeds: report it on held-out ones
+                # (benchmarks/eval_tas_checkpoint.py), never on these.
+                self.best_eval = summary["success_rate"]
+                self.model.save(self.run_dir / "best_model.zip")
+                (self.run_dir / "best_model.json").write_text(json.dumps(
+                    {"env_steps": steps, "eval_success": self.best_eval,
+                     "eval_episodes": self.config.eval_episodes,
+                     "eval_seed": self.config.eval_seed}, indent=2) + "\n")
             self.next_eval = (steps // self.config.eval_freq + 1) * self.config.eval_freq
         if steps >= self.next_checkpoint:
             self.model.save(self.run_dir / "checkpoints" / f"step_{steps}.zip")
@@ -625,6 +657,7 @@ def train(config: TASTrainConfig, resume: bool = False, command: str | None = No
         console.print(f"resuming {run_dir} from {ckpt.name} ({model.num_timesteps:,} env steps)")
     else:
         ppo = config.ppo_kwargs
+        ppo["learning_rate"] = learning_rate_schedule(ppo["learning_rate"])
         limit = gym.spec(config.env).max_episode_steps
         if config.sync_episodes and "n_steps" not in config.hyperparams and limit:
             ppo["n_steps"] = limit  # room for one whole episode per env
