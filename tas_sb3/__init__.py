@@ -12,10 +12,16 @@ from tas_sb3.tas import (
     CandidateFrame,
     ExplicitMLPSelectorPolicy,
     ImplicitMLPSelectorPolicy,
+    ResidualPolicy,
+    ResidualVecEnvWrapper,
+    ResidualWrapper,
     TASPolicy,
+    TASResidualPolicy,
+    TASResidualVecEnvWrapper,
     TASVecEnvWrapper,
     TASWrapper,
     register_policies,
+    register_residual_policies,
 )
 from tas_sb3.tas.agent import TASAgent, load_selector
 
@@ -23,8 +29,12 @@ __version__ = "0.1.0"
 
 # "TASPolicy" & co. as policy names of PPO, A2C and MaskablePPO, as the envs are registered.
 register_policies()
+register_residual_policies()  # "ResidualPolicy", "TASResidualPolicy"
 
 __all__ = ["CandidateCache", "CandidateFrame", "ChunkingPolicy", "ExplicitMLPSelectorPolicy",
-           "ImplicitMLPSelectorPolicy", "MinMaxNormalizer", "ReplayBuffer", "TASAgent",
-           "TASPolicy", "TASVecEnvWrapper", "TASWrapper", "__version__", "load_chunking_policy",
-           "load_pusht_demos", "load_selector", "register_policies"]
+           "ImplicitMLPSelectorPolicy", "MinMaxNormalizer", "ReplayBuffer", "ResidualPolicy",
+           "ResidualVecEnvWrapper", "ResidualWrapper", "TASAgent", "TASPolicy",
+           "TASResidualPolicy", "TASResidualVecEnvWrapper", "TASVecEnvWrapper", "TASWrapper",
+           "__version__", "load_chunking_policy", "load_pusht_demos", "load_selector",
+           "register_policies",
+           "register_residual_policies"]

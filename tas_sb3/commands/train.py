@@ -7,6 +7,7 @@ Example::
         --k 8 --n-envs 64 --n-timesteps 10000000 --seed 0 --name pusht-long
     tas-sb3 train ... --hyperparams n_epochs:10 gamma:0.995      # PPO overrides (JSON values)
     tas-sb3 train --name pusht-long --n-timesteps 20000000 --resume   # continue a run
+    tas-sb3 train --residual joint --init-selector runs/tas/pusht-long  # TAS + residual
 
 Ends with a table of the base run open-loop (Vanilla-O) vs TAS, on the same evaluation
 episodes; everything lands in ``<log-folder>/<name>/`` (see ``tas_sb3.tas.train``).
@@ -42,6 +43,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--sync-episodes", action="store_true",
                    help="one full episode per env per update (the paper's protocol)")
+    p.add_argument("--residual", default=None, choices=["none", "base", "tas-frozen", "joint"],
+                   help="residual RL: none (TAS), base (residual on the base, open-loop), "
+                        "tas-frozen / joint (TAS, then a residual once the rolling success "
+                        "passes --residual-threshold, selector frozen or trained jointly)")
+    p.add_argument("--residual-scale", type=float, default=None, help="default 0.1")
+    p.add_argument("--residual-threshold", type=float, default=None, help="default 0.5")
+    p.add_argument("--init-selector", default=None,
+                   help="tas-frozen/joint: TAS run folder or shipped selector to start from")
     p.add_argument("--eval-freq", type=int, default=None, help="env steps between evaluations")
     p.add_argument("--eval-episodes", type=int, default=None)
     p.add_argument("--final-eval-episodes", type=int, default=None)
@@ -66,7 +75,10 @@ def run(args: argparse.Namespace) -> int:
              "n_timesteps": args.n_timesteps, "seed": args.seed, "eval_freq": args.eval_freq,
              "eval_episodes": args.eval_episodes,
              "final_eval_episodes": args.final_eval_episodes,
-             "log_folder": args.log_folder, "name": args.name}
+             "log_folder": args.log_folder, "name": args.name, "residual": args.residual,
+             "residual_scale": args.residual_scale,
+             "residual_threshold": args.residual_threshold,
+             "init_selector": args.init_selector}
     overrides = {key: value for key, value in flags.items() if value is not None}
     if args.frame_reference is not None:
         overrides["frame_reference"] = tuple(args.frame_reference) or None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, Protocol
 
 import numpy as np
@@ -11,7 +12,13 @@ from tas_sb3.chunking.base import ChunkingPolicy
 from tas_sb3.executors.base import Executor
 from tas_sb3.tas.engine import TASEngine
 
-__all__ = ["TASExecutor"]
+__all__ = ["TASExecutor", "split_joint_action"]
+
+
+def split_joint_action(actions: Any, n_envs: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``[index, residual…]`` rows -> candidate indices (rounded into ``[0, k)``) and residuals."""
+    actions = np.asarray(actions, dtype=np.float32).reshape(n_envs, -1)
+    return np.clip(np.rint(actions[:, 0]), 0, k - 1).astype(np.int64), actions[:, 1:]
 
 
 class Selector(Protocol):
@@ -38,14 +45,18 @@ class TASExecutor(Executor):
     :param k: candidates per step
     :param prev_index: whether the selector observes its previous index (as in training)
     :param deterministic: argmax (True, the paper's deployment) or sample the selector
+    :param residual: for a joint TAS + residual model (actions ``[index, residual…]``), how the
+        residual corrects the chosen candidate (a :class:`~tas_sb3.tas.residual.ResidualAction`)
     """
 
     name = "tas"
 
     def __init__(self, selector: Selector, policy: ChunkingPolicy,
                  observation_space: spaces.Space, action_space: spaces.Space, k: int = 8,
-                 prev_index: bool = True, deterministic: bool = True) -> None:
+                 prev_index: bool = True, deterministic: bool = True,
+                 residual: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None) -> None:
         super().__init__(policy)
+        self.residual = residual
         self.selector = selector
         self.observation_space, self.action_space = observation_space, action_space
         self.k, self.prev_index, self.deterministic = k, prev_index, deterministic
@@ -72,5 +83,8 @@ class TASExecutor(Executor):
             # vec wrapper bootstraps from them); the runner has no terminal observation to give,
             # and nothing here reads that candidate set, so the new first one stands in.
             tas_obs, _ = self.engine.step(obs, {int(e): obs[e] for e in np.flatnonzero(start)})
-        indices, _ = self.selector.predict(tas_obs, deterministic=self.deterministic)
-        return self.engine.select(np.asarray(indices).reshape(self.n_envs))
+        actions, _ = self.selector.predict(tas_obs, deterministic=self.deterministic)
+        if self.residual is None:
+            return self.engine.select(np.asarray(actions).reshape(self.n_envs))
+        index, residual = split_joint_action(actions, self.n_envs, self.k)
+        return self.residual(self.engine.select(index), residual)

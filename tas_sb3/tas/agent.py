@@ -61,6 +61,9 @@ class TASAgent:
         """``env`` as the selector was trained on it: a :class:`TASWrapper` with the same base,
         ``k``, coherence penalty, reward and ``prev_index``."""
         c = self.config
+        if c.residual != "none":
+            raise ValueError(f"this run trained {c.method}; run it with agent.executor() (the "
+                             "evaluation runner's interface), which applies the residual")
         return TASWrapper(env, self.base, k=c.k, coherence_coef=c.coherence_coef,
                           sparse_reward=c.sparse_reward, prev_index=c.prev_index)
 
@@ -153,7 +156,7 @@ def _model_card(name: str, config: TASTrainConfig, final: dict[str, Any],
         "| executor | SR | 95% Wilson CI | mean max coverage |",
         "|---|---|---|---|",
         row(f"base, Vanilla-O ({config.k} actions per chunk)", final["base"]),
-        row("TAS", final["tas"]),
+        row("TAS", final[final.get("method", "tas")]),
         "",
         "## Training",
         "",

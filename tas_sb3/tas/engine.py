@@ -15,7 +15,36 @@ from gymnasium import spaces
 from tas_sb3.chunking.base import as_numpy, check_chunk, check_chunking_policy
 from tas_sb3.tas.cache import PATTERN_NAMES, CandidateCache, Selection
 
-__all__ = ["TASEngine"]
+__all__ = ["SuccessReward", "TASEngine"]
+
+
+class SuccessReward:
+    """The paper's sparse reward: 1 on the first step of an episode where ``info["is_success"]``
+    is true, else 0 (or, with ``sparse=False``, the task reward unchanged).
+
+    :param n_envs: batch size
+    :param sparse: replace the task reward (False: pass it through, still reading success)
+    """
+
+    def __init__(self, n_envs: int, sparse: bool = True) -> None:
+        self.sparse = sparse
+        self._succeeded = np.zeros(n_envs, dtype=bool)
+
+    def reset(self) -> None:
+        self._succeeded[:] = False
+
+    def __call__(self, task_reward: np.ndarray, infos: Sequence[dict[str, Any]],
+                 dones: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rewards ``[n]`` (float64) and success flags ``[n]`` of one step."""
+        success = np.array([bool(info.get("is_success", False)) for info in infos])
+        if self.sparse:
+            if any("is_success" not in info for info in infos):
+                raise ValueError("sparse_reward=True needs an env that reports "
+                                 "info['is_success'] at every step")
+            task_reward = (success & ~self._succeeded).astype(np.float64)
+        self._succeeded |= success
+        self._succeeded[np.asarray(dones, dtype=bool)] = False
+        return np.asarray(task_reward, dtype=np.float64), success
 
 
 class TASEngine:
@@ -73,7 +102,7 @@ class TASEngine:
         self.cache = CandidateCache(n_envs, self.k, base.horizon, base.action_dim)
         self._history = np.zeros((n_envs, base.obs_horizon, *observation_space.shape),
                                  dtype=observation_space.dtype)
-        self._succeeded = np.zeros(n_envs, dtype=bool)
+        self.success_reward = SuccessReward(n_envs, sparse_reward)
         self._selection: Selection | None = None
         self._penalty = np.zeros(n_envs, dtype=np.float32)
 
@@ -141,7 +170,7 @@ class TASEngine:
         # The usual convention: a history shorter than c is padded with the first observation.
         self._history[:] = np.asarray(obs)[:, None]
         self.cache.reset()
-        self._succeeded[:] = False
+        self.success_reward.reset()
         self._store(*self._predict(self._history), np.arange(self.n_envs))
         return self.observation()
 
@@ -160,20 +189,13 @@ class TASEngine:
         ``is_success`` keys to ``infos``."""
         if self._selection is None:
             raise RuntimeError("reward() before select()")
-        success = np.array([bool(info.get("is_success", False)) for info in infos])
-        if self.sparse_reward:
-            if any("is_success" not in info for info in infos):
-                raise ValueError("sparse_reward=True needs an env that reports "
-                                 "info['is_success'] at every step")
-            task_reward = (success & ~self._succeeded).astype(np.float64)
-        self._succeeded |= success
-        self._succeeded[dones] = False
+        task_reward, success = self.success_reward(task_reward, infos, dones)
         for e, info in enumerate(infos):
             info["tas_index"] = int(self._selection.index[e])
             info["tas_pattern"] = PATTERN_NAMES[int(self._selection.pattern[e])]
             info["tas_coherence_penalty"] = float(self._penalty[e])
             info["is_success"] = bool(success[e])
-        return (np.asarray(task_reward, dtype=np.float64) - self._penalty).astype(np.float32)
+        return (task_reward - self._penalty).astype(np.float32)
 
     def step(self, obs: np.ndarray, terminal_obs: dict[int, np.ndarray]
              ) -> tuple[dict[str, np.ndarray], dict[int, dict[str, np.ndarray]]]:

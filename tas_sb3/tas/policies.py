@@ -388,6 +388,10 @@ class _SelectorHooks:
     def predict_values(self, obs: PyTorchObs) -> torch.Tensor:
         return self.value_net(self._features(obs)[1])
 
+    def selector_logits(self, obs: PyTorchObs) -> torch.Tensor:
+        """Masked candidate logits ``[B, k]``."""
+        return self._distribution(self._features(obs)[0]).distribution.logits
+
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()  # type: ignore[misc]
         del data["features_extractor_class"], data["features_extractor_kwargs"]

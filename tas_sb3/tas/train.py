@@ -52,9 +52,20 @@ from stable_baselines3.common.vec_env import (
 
 from tas_sb3.chunking import load_chunking_policy
 from tas_sb3.evaluation import EvalResult, evaluate
+from tas_sb3.executors.base import Executor
 from tas_sb3.executors.tas import TASExecutor
 from tas_sb3.executors.vanilla import OpenLoopExecutor
 from tas_sb3.tas.policies import CandidateFrame
+from tas_sb3.tas.residual import (
+    STAGE_FROZEN,
+    STAGE_JOINT,
+    ResidualAction,
+    ResidualExecutor,
+    ResidualSchedule,
+    ResidualVecEnvWrapper,
+    TASResidualVecEnvWrapper,
+    load_selector_weights,
+)
 from tas_sb3.tas.vec import TASVecEnvWrapper
 
 __all__ = [
@@ -131,6 +142,17 @@ class TASTrainConfig:
     """Extra keywords of the selector policy (e.g. ``net_arch``)."""
     sparse_reward: bool = True
     """Reward 1 on the step an episode first succeeds, else 0 (as the paper trains)."""
+    residual: str = "none"
+    """Residual RL (paper §IV-C): ``none`` (TAS), ``base`` (a residual on the base run open-loop,
+    ``ResidualPolicy``), ``tas-frozen`` / ``joint`` (TAS first, then a residual on a frozen or a
+    jointly trained selector, ``TASResidualPolicy``)."""
+    residual_scale: float = 0.1
+    """Residual scale in the base's normalized action units (ResiP: 0.1)."""
+    residual_threshold: float = 0.5
+    """``tas-frozen``/``joint``: rolling training success that switches the residual on."""
+    init_selector: str | None = None
+    """``tas-frozen``/``joint``: a TAS run folder or shipped selector whose selector and value
+    network start the policy (stage 1 already trained); None: train stage 1 here."""
     shaping_coef: float = 0.0
     """c of potential-based shaping ``c (γ Φ(s') − Φ(s))``, Φ = ``info[shaping_key]`` (0: off)."""
     shaping_key: str = "coverage"
@@ -172,6 +194,14 @@ class TASTrainConfig:
     def __post_init__(self) -> None:
         if self.frame_reference is not None:
             self.frame_reference = tuple(int(i) for i in self.frame_reference)
+        if self.residual not in RESIDUAL_METHODS:
+            raise ValueError(f"residual must be one of {sorted(RESIDUAL_METHODS)}, "
+                             f"got {self.residual!r}")
+        if self.residual != "none" and self.policy != "TASPolicy":
+            raise ValueError(f"residual={self.residual!r} trains its own policy "
+                             f"({self.policy_name}); leave policy at TASPolicy")
+        if self.init_selector and self.residual not in ("tas-frozen", "joint"):
+            raise ValueError("init_selector starts the selector of a tas-frozen or joint run")
         if self.vec_env not in ("dummy", "subproc"):
             raise ValueError(f"vec_env must be 'dummy' or 'subproc', got {self.vec_env!r}")
         if self.n_envs < 1 or self.n_timesteps < 1:
@@ -221,10 +251,27 @@ class TASTrainConfig:
         return Path(self.log_folder) / str(self.name)
 
     @property
+    def policy_name(self) -> str:
+        """The SB3 policy this run trains."""
+        return {"none": self.policy, "base": "ResidualPolicy"}.get(self.residual,
+                                                                  "TASResidualPolicy")
+
+    @property
+    def method(self) -> str:
+        """What the run trains, as its results name it (``final_eval.json``'s key)."""
+        return RESIDUAL_METHODS[self.residual]
+
+    @property
     def ppo_kwargs(self) -> dict[str, Any]:
         """PPO's keywords as saved (``learning_rate`` may still be a ``"lin_<start>"`` string)."""
         return {**DEFAULT_PPO, **self.hyperparams}
 
+
+RESIDUAL_METHODS = {"none": "tas", "base": "residual", "tas-frozen": "tas-frozen+residual",
+                    "joint": "tas+residual"}
+"""``TASTrainConfig.residual`` -> the method's name in results."""
+METHOD_LABELS = {"tas": "TAS", "residual": "residual RL", "tas-frozen+residual":
+                 "TAS(frozen) + residual", "tas+residual": "TAS + residual"}
 
 _PPO_KEYS = {"learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda",
              "clip_range", "clip_range_vf", "normalize_advantage", "ent_coef", "vf_coef",
@@ -269,12 +316,23 @@ def make_env(config: TASTrainConfig) -> gym.Env:
 
 
 def make_train_env(config: TASTrainConfig, base: Any) -> VecEnv:
-    """``n_envs`` task envs → :class:`TASVecEnvWrapper` (one batched base call per step) →
-    ``VecMonitor`` (episode returns, lengths and ``is_success`` for SB3's logger)."""
+    """``n_envs`` task envs → :class:`TASVecEnvWrapper` (one batched base call per step; or the
+    residual wrapper of ``config.residual``) → ``VecMonitor`` (episode returns, lengths and
+    ``is_success`` for SB3's logger)."""
     fns = [lambda: make_env(config)] * config.n_envs
     venv = DummyVecEnv(fns) if config.vec_env == "dummy" else SubprocVecEnv(fns)
-    tas = TASVecEnvWrapper(venv, base, k=config.k, coherence_coef=config.coherence_coef,
-                           sparse_reward=config.sparse_reward, prev_index=config.prev_index)
+    tas_kwargs = {"k": config.k, "coherence_coef": config.coherence_coef,
+                  "sparse_reward": config.sparse_reward, "prev_index": config.prev_index}
+    tas: VecEnv
+    if config.residual == "none":
+        tas = TASVecEnvWrapper(venv, base, **tas_kwargs)
+    elif config.residual == "base":
+        tas = ResidualVecEnvWrapper(venv, base, n_action_steps=config.k,
+                                    residual_scale=config.residual_scale,
+                                    sparse_reward=config.sparse_reward,
+                                    normalize_obs=config.normalize_obs)
+    else:
+        tas = TASResidualVecEnvWrapper(venv, base, config.residual_scale, **tas_kwargs)
     if config.shaping_coef:
         tas = PotentialShaping(tas, config.shaping_coef, config.ppo_kwargs["gamma"],
                                config.shaping_key)
@@ -321,6 +379,8 @@ class PotentialShaping(VecEnvWrapper):
 def selector_policy_kwargs(config: TASTrainConfig, base: Any) -> dict[str, Any]:
     """The selector's input frame (and obs bounds) and temperature, plus
     ``config.policy_kwargs``."""
+    if config.residual == "base":
+        return dict(config.policy_kwargs)
     kwargs: dict[str, Any] = {"candidate_frame": CandidateFrame.for_base(
         base, config.frame_reference, config.frame_scale, config.normalize_obs)}
     if config.policy == "TASPolicy":
@@ -431,6 +491,7 @@ def warm_start(model: PPO, steps: int, smoothing: float, k: int, epochs: int = 2
     candidate and ``smoothing`` spread over all valid ones.
     """
     env = model.get_env()
+    joint = isinstance(env.action_space, gym.spaces.Box)  # [index, residual...]: residual 0
     obs = env.reset()
     prev = np.full(env.num_envs, -1)
     batches: list[dict[str, np.ndarray]] = []
@@ -439,7 +500,9 @@ def warm_start(model: PPO, steps: int, smoothing: float, k: int, epochs: int = 2
         action = open_loop_indices(prev, k)
         batches.append({key: value.copy() for key, value in obs.items()})
         targets.append(action)
-        obs, _, dones, infos = env.step(action)
+        step = (np.column_stack([action, np.zeros((len(action), env.action_space.shape[0] - 1))])
+                if joint else action)
+        obs, _, dones, infos = env.step(step)
         prev = np.where(dones, -1, [info["tas_index"] for info in infos])
     data = {key: torch.as_tensor(np.concatenate([b[key] for b in batches]))
             for key in batches[0]}
@@ -449,8 +512,7 @@ def warm_start(model: PPO, steps: int, smoothing: float, k: int, epochs: int = 2
     n = len(target)
     for _ in range(epochs):
         for idx in torch.randperm(n).split(batch_size):
-            logits = policy.get_distribution({key: v[idx] for key, v in data.items()}
-                                             ).distribution.logits
+            logits = policy.selector_logits({key: v[idx] for key, v in data.items()})
             mask = data["mask"][idx] > 0.5
             logp = torch.log_softmax(logits, dim=-1)
             uniform = (logp * mask).sum(-1) / mask.sum(-1)
@@ -661,10 +723,18 @@ def train(config: TASTrainConfig, resume: bool = False, command: str | None = No
         limit = gym.spec(config.env).max_episode_steps
         if config.sync_episodes and "n_steps" not in config.hyperparams and limit:
             ppo["n_steps"] = limit  # room for one whole episode per env
-        model = algo(config.policy, venv, policy_kwargs=selector_policy_kwargs(config, base),
+        model = algo(config.policy_name, venv,
+                     policy_kwargs=selector_policy_kwargs(config, base),
                      tensorboard_log=str(run_dir / "tb"), seed=config.seed, device="cpu",
                      **ppo)
-        if config.warm_start_steps:
+        if config.init_selector:
+            from tas_sb3.tas.agent import load_selector
+
+            source = load_selector(config.init_selector)
+            load_selector_weights(model.policy, source.model.policy)
+            console.print(f"selector and value network from {config.init_selector} "
+                          f"({source.model.num_timesteps:,} env steps of TAS)")
+        elif config.warm_start_steps and config.residual != "base":
             model.num_timesteps = warm_start(model, config.warm_start_steps,
                                              config.warm_start_smoothing, config.k)
             console.print(f"warm start: cloned open-loop choices from "
@@ -673,14 +743,25 @@ def train(config: TASTrainConfig, resume: bool = False, command: str | None = No
     def evaluate_selector(steps: int) -> EvalResult:
         result = evaluate(tas_executor(model, base, config), lambda: make_env(config),
                           config.eval_episodes, n_envs=min(50, config.eval_episodes),
-                          base_seed=config.eval_seed, name="tas", progress=False)
+                          base_seed=config.eval_seed, name=config.method, progress=False)
         result.save(run_dir / "eval" / f"step_{steps}")
         return result
 
-    monitor = TrainMonitor(config, evaluate_selector, config.n_timesteps, console)
+    callbacks: list[BaseCallback] = [TrainMonitor(config, evaluate_selector, config.n_timesteps,
+                                                  console)]
+    schedule = None
+    if config.residual in ("tas-frozen", "joint"):
+        stage = STAGE_FROZEN if config.residual == "tas-frozen" else STAGE_JOINT
+        schedule = ResidualSchedule(stage, config.residual_threshold)
+        callbacks.append(schedule)
     remaining = config.n_timesteps - model.num_timesteps
     if remaining > 0:
-        model.learn(remaining, callback=monitor, reset_num_timesteps=False, tb_log_name="PPO")
+        model.learn(remaining, callback=callbacks, reset_num_timesteps=False, tb_log_name="PPO")
+    if schedule is not None and schedule.switched_at is not None:
+        (run_dir / "residual_switch.json").write_text(json.dumps(
+            {"env_steps": schedule.switched_at, "threshold": config.residual_threshold,
+             "stage": config.residual}, indent=2) + "\n")
+        console.print(f"residual switched on at {schedule.switched_at:,} env steps")
     model.save(run_dir / "model.zip")
     # The final state is the latest checkpoint too, so --resume continues from it.
     model.save(run_dir / "checkpoints" / f"step_{model.num_timesteps}.zip")
@@ -695,14 +776,19 @@ def train(config: TASTrainConfig, resume: bool = False, command: str | None = No
 
 
 def tas_executor(model: PPO, base: Any, config: TASTrainConfig,
-                 deterministic: bool = True) -> TASExecutor:
-    """The selector ``model`` over ``base`` on the runner's executor interface, as trained."""
+                 deterministic: bool = True) -> Executor:
+    """The trained ``model`` over ``base`` on the runner's executor interface, as trained: the
+    selector (TAS), or the residual on the base run open-loop, or TAS + residual."""
     probe = make_env(config)
-    executor = TASExecutor(model, base, probe.observation_space, probe.action_space,
-                           k=config.k, prev_index=config.prev_index,
-                           deterministic=deterministic)
+    spaces_ = (probe.observation_space, probe.action_space)
     probe.close()
-    return executor
+    if config.residual == "base":
+        return ResidualExecutor(model, base, OpenLoopExecutor(base, n_action_steps=config.k),
+                                *spaces_, config.residual_scale, config.normalize_obs)
+    residual = (None if config.residual == "none"
+                else ResidualAction(base, spaces_[1], config.residual_scale))
+    return TASExecutor(model, base, *spaces_, k=config.k, prev_index=config.prev_index,
+                       deterministic=deterministic, residual=residual)
 
 
 def final_evaluation(model: PPO, base: Any, config: TASTrainConfig,
@@ -711,13 +797,14 @@ def final_evaluation(model: PPO, base: Any, config: TASTrainConfig,
     the one evaluation runner; writes ``final_eval.json`` and prints the table."""
     n = config.final_eval_episodes
     results = {}
+    method = config.method
     for key, executor in (("base", OpenLoopExecutor(base, n_action_steps=config.k)),
-                          ("tas", tas_executor(model, base, config))):
+                          (method, tas_executor(model, base, config))):
         result = evaluate(executor, lambda: make_env(config), n, n_envs=min(50, n),
                           base_seed=config.eval_seed, name=key)
         result.save(config.run_dir / "final_eval" / key)
         results[key] = result.summary()
-    final = {**results, "env_steps": model.num_timesteps, "n_episodes": n,
+    final = {**results, "method": method, "env_steps": model.num_timesteps, "n_episodes": n,
              "eval_seed": config.eval_seed}
     (config.run_dir / "final_eval.json").write_text(json.dumps(final, indent=2) + "\n")
 
@@ -726,7 +813,8 @@ def final_evaluation(model: PPO, base: Any, config: TASTrainConfig,
     for column in ("executor", "SR", "95% CI", "max coverage", "length"):
         table.add_column(column, justify="left" if column == "executor" else "right")
     for label, s in ((f"base, Vanilla-O ({config.k} steps)", results["base"]),
-                     (f"TAS ({model.num_timesteps:,} env steps)", results["tas"])):
+                     (f"{METHOD_LABELS[method]} ({model.num_timesteps:,} env steps)",
+                      results[method])):
         table.add_row(label, f"{100 * s['success_rate']:.1f}%",
                       f"[{100 * s['success_ci_low']:.1f}, {100 * s['success_ci_high']:.1f}]",
                       f"{s['mean_max_coverage']:.3f}", f"{s['mean_length']:.1f}")
