@@ -49,3 +49,20 @@ def test_eval_bid_uses_the_recorded_weak_checkpoint_and_refuses_the_mlp(tmp_path
     with pytest.raises(SystemExit, match="deterministic"):
         main(["eval", "--policy", "pusht-keypoints-mlp", "--executors", "bid-o",
               "--episodes", "1"])
+
+
+def test_analyze_writes_the_selection_statistics_of_the_successes(tmp_path, capsys):
+    out = tmp_path / "an"
+    # Seeds 300003 and 300004 are successes of the shipped selector (deterministic).
+    assert main(["analyze", "pusht-keypoints-mlp-tas", "--episodes", "2", "--n-envs", "2",
+                 "--seed", "300003", "--out", str(out)]) == 0
+    episodes = json.loads((out / "episodes" / "episodes.json").read_text())
+    assert all(e["success"] for e in episodes)
+    assert len(episodes[0]["trace"]["tas_index"]) == episodes[0]["length"]
+    rows = (out / "selection_aligned.csv").read_text().splitlines()
+    reference = sorted(e["length"] for e in episodes)[1]         # the median-length episode
+    assert len(rows) == 1 + reference
+    p = [float(x) for x in rows[1].split(",")[1:9]]
+    assert abs(sum(p) - 1.0) < 1e-5
+    assert (out / "selection_patterns.png").is_file()
+    assert "successful of 2 episodes" in " ".join(capsys.readouterr().out.split())

@@ -17,7 +17,7 @@ import csv
 import json
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +54,9 @@ class EpisodeRecord:
     total_reward: float
     mean_speed: float
     mean_acceleration: float
+    trace: dict[str, list[float]] = field(default_factory=dict)
+    """Per-step values: the executor's :meth:`~tas_sb3.executors.Executor.step_trace` keys and,
+    when it has any, ``coverage`` after each step (in ``episodes.json`` only)."""
 
 
 @dataclass
@@ -91,10 +94,12 @@ class EvalResult:
         """``episodes.json`` (per-episode log), ``episodes.csv`` and ``summary.json``."""
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
-        rows = [asdict(e) for e in self.episodes]
+        rows = [{k: v for k, v in asdict(e).items() if k != "trace" or v}
+                for e in self.episodes]
         (folder / "episodes.json").write_text(json.dumps(rows, indent=1) + "\n")
         with (folder / "episodes.csv").open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["episode"])
+            fields = [k for k in rows[0] if k != "trace"] if rows else ["episode"]
+            writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
             writer.writeheader()
             writer.writerows(rows)
         (folder / "summary.json").write_text(json.dumps(self.summary(), indent=2) + "\n")
@@ -111,8 +116,14 @@ class _EpisodeTracker:
         self.positions = [info["agent_pos"]] if "agent_pos" in info else []
         self.length = 0
         self.total_reward = 0.0
+        self.trace: dict[str, list[float]] = {}
 
-    def step(self, reward: float, info: dict[str, Any]) -> None:
+    def step(self, reward: float, info: dict[str, Any], trace: dict[str, float]) -> None:
+        if trace:
+            if "coverage" in info:
+                trace = {**trace, "coverage": float(info["coverage"])}
+            for key, value in trace.items():
+                self.trace.setdefault(key, []).append(value)
         self.length += 1
         self.total_reward += float(reward)
         self.success = self.success or bool(info.get("is_success", False))
@@ -132,7 +143,7 @@ class _EpisodeTracker:
         speed = float(np.linalg.norm(vel, axis=1).mean()) if len(vel) else math.nan
         accel = float(np.linalg.norm(acc, axis=1).mean()) if len(acc) else math.nan
         return EpisodeRecord(self.episode, self.seed, self.success, self.max_coverage,
-                             self.length, self.total_reward, speed, accel)
+                             self.length, self.total_reward, speed, accel, self.trace)
 
 
 def evaluate(executor: Executor, make_env: Callable[[], gym.Env], n_episodes: int, *,
@@ -166,6 +177,7 @@ def evaluate(executor: Executor, make_env: Callable[[], gym.Env], n_episodes: in
         task = bar.add_task(f"eval {name or executor.name}", total=n_episodes)
         while any(t is not None for t in trackers):
             actions = executor.act(np.stack(obs_list), episode_start)
+            step_trace = executor.step_trace()
             episode_start[:] = False
             for i, env in enumerate(envs):
                 tracker = trackers[i]
@@ -173,7 +185,8 @@ def evaluate(executor: Executor, make_env: Callable[[], gym.Env], n_episodes: in
                     continue
                 obs, reward, terminated, truncated, info = env.step(actions[i])
                 obs_list[i] = obs
-                tracker.step(float(reward), info)
+                tracker.step(float(reward), info,
+                             {key: value[i].item() for key, value in step_trace.items()})
                 if not (terminated or truncated):
                     continue
                 records.append(tracker.record())

@@ -85,6 +85,12 @@ class Executor(abc.ABC):
                              f"flags; reset() was told n_envs={self.n_envs}")
         return obs, start
 
+    def step_trace(self) -> dict[str, np.ndarray]:
+        """Per-env values of the last :meth:`act` worth keeping per step (``[n_envs]`` each;
+        e.g. TAS's selected index); the evaluation runner stores them in each episode's
+        ``trace``. None by default."""
+        return {}
+
     @abc.abstractmethod
     def act(self, obs: Any, episode_start: Any) -> np.ndarray:
         """``obs [n_envs, *obs_shape]``, ``episode_start [n_envs]`` -> actions ``[n_envs, A]``."""

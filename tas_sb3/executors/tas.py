@@ -69,6 +69,14 @@ class TASExecutor(Executor):
                                 self.k, prev_index=self.prev_index)
         self._started = False
 
+    def step_trace(self) -> dict[str, np.ndarray]:
+        """The executed candidate index and its SAME/NEWER/OLDER pattern (codes of
+        :mod:`tas_sb3.tas.cache`; -1 on an episode's first step)."""
+        selection = None if self.engine is None else self.engine.last_selection
+        if selection is None:
+            return {}
+        return {"tas_index": selection.index.copy(), "tas_pattern": selection.pattern.copy()}
+
     def act(self, obs: Any, episode_start: Any) -> np.ndarray:
         obs, start = self._check_batch(obs, episode_start)
         if self.engine is None:

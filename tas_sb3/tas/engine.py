@@ -174,6 +174,11 @@ class TASEngine:
         self._store(*self._predict(self._history), np.arange(self.n_envs))
         return self.observation()
 
+    @property
+    def last_selection(self) -> Selection | None:
+        """What the last :meth:`select` executed (None before the first)."""
+        return self._selection
+
     def select(self, indices: np.ndarray) -> np.ndarray:
         """Pick candidate ``indices`` (one per env); returns the env actions ``[n_envs, A]``."""
         sel = self.cache.select(indices)
