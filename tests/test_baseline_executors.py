@@ -78,6 +78,25 @@ def test_ema_averages_every_prediction_for_the_current_step():
                                       sum(w4[a_] * a_ for a_ in range(4))], rtol=1e-6)
 
 
+def test_ema_with_sparser_predictions_averages_only_the_predicted_chunks():
+    executor = EMAExecutor(StampPolicy(), m=0.5, replan_every=2)
+    executor.reset(1)
+    actions = [executor.act(np.array([[t]], dtype=np.float32), np.array([t == 0]))[0]
+               for t in range(4)]
+    # Step 1: only the chunk of step 0 exists, at position 1. Step 2: chunks of steps 2 and 0
+    # (the older one is ACT's index 0: weight 1; the newer exp(-0.5)).
+    np.testing.assert_allclose(actions[1], [0, 1])
+    w_new, w_old = math.exp(-0.5), 1.0
+    np.testing.assert_allclose(actions[2], [(w_new * 2 + w_old * 0) / (w_new + w_old),
+                                            (w_new * 0 + w_old * 2) / (w_new + w_old)])
+    # Step 3: the same two chunks at positions 1 and 3.
+    np.testing.assert_allclose(actions[3], [(w_new * 2 + w_old * 0) / (w_new + w_old),
+                                            (w_new * 1 + w_old * 3) / (w_new + w_old)])
+    gaps = ensemble_weights(np.array([[True, False, True, False, True]]), m=1.0)
+    raw = np.exp(-np.array([2.0, 1.0, 0.0]))                 # ages 0, 2, 4 -> i = 2, 1, 0
+    np.testing.assert_allclose(gaps[0, [0, 2, 4]], raw / raw.sum())
+
+
 def test_bid_terms_on_hand_made_samples():
     # One env, N = 3 strong and 3 weak chunks of 3 one-dimensional steps; K = 3 (keep all).
     strong = np.array([0.0, 1.0, 2.0])[None, :, None, None].repeat(3, axis=2)

@@ -43,6 +43,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="BID's weak policy (default: the checkpoint's recorded early one)")
     p.add_argument("--bid-samples", type=int, default=20, help="BID: samples per policy")
     p.add_argument("--ema-m", type=float, default=0.01, help="EMA: ensemble coefficient m")
+    p.add_argument("--ema-replan-every", type=int, default=1,
+                   help="EMA: steps between predictions (1: every step, as ACT)")
     p.add_argument("--selector", default=None, help="tas: shipped selector or run folder")
     p.add_argument("--episodes", type=int, default=500)
     p.add_argument("--n-envs", type=int, default=50, help="envs stepped together")
@@ -122,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
             try:
                 executor = make_executor(name, policy, n_action_steps=args.n_action_steps,
                                          weak_policy=weak, ema_m=args.ema_m,
+                                         ema_replan_every=args.ema_replan_every,
                                          bid_samples=args.bid_samples)
             except ValueError as err:
                 raise SystemExit(f"{name}: {err}") from None

@@ -20,10 +20,9 @@ def ensemble_weights(mask: np.ndarray, m: float) -> np.ndarray:
     **oldest** one, so a positive ``m`` favours old predictions; masked candidates get 0.
     """
     mask = np.asarray(mask, dtype=bool)
-    n_valid = mask.sum(axis=1, keepdims=True)
-    # Age a (0 newest) of n valid candidates is ACT's index i = n - 1 - a.
-    i = n_valid - 1 - np.arange(mask.shape[1])
-    w = np.where(mask, np.exp(-m * np.maximum(i, 0)), 0.0)
+    # ACT's index i of a valid candidate = how many valid ones are older (larger age).
+    older = np.cumsum(mask[:, ::-1], axis=1)[:, ::-1] - mask
+    w = np.where(mask, np.exp(-m * older), 0.0)
     return w / w.sum(axis=1, keepdims=True)
 
 
@@ -33,29 +32,50 @@ class EMAExecutor(Executor):
     At step ``t`` the chunks of steps ``t − l + 1 … t`` each hold an action for ``t`` — the TAS
     candidate set with ``k = l``, built by the same :class:`~tas_sb3.tas.CandidateCache`.
 
+    With ``replan_every = n > 1`` a chunk is predicted only every ``n`` steps and the ensemble
+    runs over those (the overlapping parts of consecutive chunks); ACT's ensemble is ``n = 1``.
+
     :param policy: the frozen chunking policy
     :param m: ACT's ensemble coefficient (0.01 in ACT; 0 averages uniformly)
+    :param replan_every: steps between predictions (1: every step, as ACT)
     """
 
     name = "ema"
 
-    def __init__(self, policy: ChunkingPolicy, m: float = 0.01) -> None:
+    def __init__(self, policy: ChunkingPolicy, m: float = 0.01, replan_every: int = 1) -> None:
         super().__init__(policy)
         if not np.isfinite(m):
             raise ValueError(f"m must be a finite number, got {m!r}")
+        if not 1 <= replan_every <= policy.horizon:
+            raise ValueError(f"replan_every must lie in [1, horizon={policy.horizon}], "
+                             f"got {replan_every}")
         self.m = float(m)
+        self.replan_every = replan_every
         self.cache: CandidateCache | None = None
+        self._step = np.zeros(0, dtype=np.int64)
 
     def reset(self, n_envs: int) -> None:
         super().reset(n_envs)
         self.cache = CandidateCache(n_envs, self.policy.horizon, self.policy.horizon,
                                     self.policy.action_dim)
+        self._step = np.zeros(n_envs, dtype=np.int64)
 
     def act(self, obs: Any, episode_start: Any) -> np.ndarray:
         obs, start = self._check_batch(obs, episode_start)
         assert self.cache is not None
         histories = self.history.push(obs, start)
         self.cache.reset(np.flatnonzero(start))
-        self.cache.push(self.predict_chunks(histories))
-        weights = ensemble_weights(self.cache.mask(), self.m)
+        self._step[start] = 0
+        # Every env pushes a chunk each step so that cache age = steps since prediction; on
+        # steps without a prediction the pushed chunk is a placeholder, masked out below.
+        chunks = np.zeros((self.n_envs, self.policy.horizon, self.policy.action_dim),
+                          dtype=np.float32)
+        plan = self._step % self.replan_every == 0
+        if plan.any():
+            chunks[plan] = self.predict_chunks(histories[plan])
+        self.cache.push(chunks)
+        ages = np.arange(self.policy.horizon)
+        predicted = (self._step[:, None] - ages) % self.replan_every == 0
+        self._step += 1
+        weights = ensemble_weights(self.cache.mask() & predicted, self.m)
         return np.einsum("nk,nka->na", weights, self.cache.candidates()).astype(np.float32)
