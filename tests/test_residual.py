@@ -196,3 +196,29 @@ def test_train_runs_each_residual_mode_end_to_end(tmp_path, mode):
         assert 0 < switch["env_steps"] <= 1536 and int(model.policy.stage) == STAGE_JOINT
     else:
         assert type(model.policy).__name__ == "ResidualPolicy"
+
+
+def test_tas_frozen_starts_from_a_trained_selector_and_continues_its_step_count(tmp_path):
+    import json
+
+    from tas_sb3.cli import main
+
+    toy = ["--env", "tas_sb3/ChunkPositionToy-v0", "--obs-type", "none",
+           "--base", "tas_sb3.envs.toy:StepStampChunkPolicy", "--k", "6", "--n-envs", "4",
+           "--log-folder", str(tmp_path), "--eval-freq", "0", "--final-eval-episodes", "0"]
+    ppo = ["--hyperparams", "n_steps:32", "batch_size:64", "n_epochs:2"]
+    assert main(["train", *toy, "--name", "tas", "--n-timesteps", "256", *ppo]) == 0
+    tas = PPO.load(tmp_path / "tas" / "model.zip", device="cpu")
+    assert main(["train", *toy, "--name", "frozen", "--n-timesteps", "512", "--residual",
+                 "tas-frozen", "--residual-threshold", "0.0", "--init-selector",
+                 str(tmp_path / "tas"), *ppo]) == 0
+    model = PPO.load(tmp_path / "frozen" / "model.zip", device="cpu")
+    assert model.num_timesteps == 512
+    curve = (tmp_path / "frozen" / "learning_curve.csv").read_text().splitlines()
+    assert int(curve[1].split(",")[0]) == tas.num_timesteps + 128
+    # The selector was frozen after the switch: still the TAS run's weights.
+    switch = json.loads((tmp_path / "frozen" / "residual_switch.json").read_text())
+    assert switch["stage"] == "tas-frozen" and int(model.policy.stage) == STAGE_FROZEN
+    trained = tas.policy.selector.state_dict()
+    for name, value in model.policy.selector.state_dict().items():
+        torch.testing.assert_close(value, trained[name], rtol=0, atol=0)

@@ -152,7 +152,8 @@ class TASTrainConfig:
     """``tas-frozen``/``joint``: rolling training success that switches the residual on."""
     init_selector: str | None = None
     """``tas-frozen``/``joint``: a TAS run folder or shipped selector whose selector and value
-    network start the policy (stage 1 already trained); None: train stage 1 here."""
+    network start the policy: stage 1 is done, the residual is on from the start (the run's
+    step count continues from the selector's); None: train stage 1 here."""
     shaping_coef: float = 0.0
     """c of potential-based shaping ``c (γ Φ(s') − Φ(s))``, Φ = ``info[shaping_key]`` (0: off)."""
     shaping_key: str = "coverage"
@@ -732,8 +733,14 @@ def train(config: TASTrainConfig, resume: bool = False, command: str | None = No
 
             source = load_selector(config.init_selector)
             load_selector_weights(model.policy, source.model.policy)
+            # Stage 1's env steps count: the run's step axis continues from them, and stage 2
+            # (the residual) starts at once.
+            model.num_timesteps = source.model.num_timesteps
+            model.policy.set_stage(STAGE_FROZEN if config.residual == "tas-frozen"
+                                   else STAGE_JOINT)
+            write_switch(run_dir, model.num_timesteps, config)
             console.print(f"selector and value network from {config.init_selector} "
-                          f"({source.model.num_timesteps:,} env steps of TAS)")
+                          f"({source.model.num_timesteps:,} env steps of TAS); residual on")
         elif config.warm_start_steps and config.residual != "base":
             model.num_timesteps = warm_start(model, config.warm_start_steps,
                                              config.warm_start_smoothing, config.k)
@@ -758,9 +765,7 @@ def train(config: TASTrainConfig, resume: bool = False, command: str | None = No
     if remaining > 0:
         model.learn(remaining, callback=callbacks, reset_num_timesteps=False, tb_log_name="PPO")
     if schedule is not None and schedule.switched_at is not None:
-        (run_dir / "residual_switch.json").write_text(json.dumps(
-            {"env_steps": schedule.switched_at, "threshold": config.residual_threshold,
-             "stage": config.residual}, indent=2) + "\n")
+        write_switch(run_dir, schedule.switched_at, config)
         console.print(f"residual switched on at {schedule.switched_at:,} env steps")
     model.save(run_dir / "model.zip")
     # The final state is the latest checkpoint too, so --resume continues from it.
@@ -773,6 +778,13 @@ def train(config: TASTrainConfig, resume: bool = False, command: str | None = No
     plot_learning_curve(run_dir, final.get("base", {}).get("success_rate"))
     console.print(f"run folder: {run_dir}")
     return final
+
+
+def write_switch(run_dir: Path, env_steps: int, config: TASTrainConfig) -> None:
+    """``residual_switch.json``: when the residual was switched on."""
+    (run_dir / "residual_switch.json").write_text(json.dumps(
+        {"env_steps": env_steps, "threshold": config.residual_threshold,
+         "init_selector": config.init_selector, "stage": config.residual}, indent=2) + "\n")
 
 
 def tas_executor(model: PPO, base: Any, config: TASTrainConfig,
