@@ -179,3 +179,13 @@ def test_potential_shaping_telescopes_to_the_coverage_gained():
         _, rewards, _, _ = venv.step(np.zeros(2, dtype=np.int64))
         returns += rewards
     np.testing.assert_allclose(returns, 2 * 2.0 * 0.5, rtol=1e-5)
+
+
+def test_synchronous_ablation_trains_and_evaluates_through_the_same_trainer(tmp_path):
+    assert main(["train", *TOY, "--log-folder", str(tmp_path), "--name", "sync",
+                 "--n-timesteps", "256", "--eval-freq", "0", "--final-eval-episodes", "4",
+                 "--synchronous", *TINY_PPO]) == 0
+    config = json.loads((tmp_path / "sync" / "config.json").read_text())
+    assert config["synchronous"] is True
+    final = json.loads((tmp_path / "sync" / "final_eval.json").read_text())
+    assert final["tas"]["n_episodes"] == 4

@@ -41,6 +41,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--n-envs", type=int, default=None, help="parallel envs (default 64)")
     p.add_argument("--n-timesteps", type=int, default=None, help="env steps to train for")
     p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--synchronous", action="store_true",
+                   help="ablation: k chunks sampled from one observation every k steps")
     p.add_argument("--sync-episodes", action="store_true",
                    help="one full episode per env per update (the paper's protocol)")
     p.add_argument("--residual", default=None, choices=["none", "base", "tas-frozen", "joint"],
@@ -84,6 +86,8 @@ def run(args: argparse.Namespace) -> int:
         overrides["frame_reference"] = tuple(args.frame_reference) or None
     if args.sync_episodes:
         overrides["sync_episodes"] = True
+    if args.synchronous:
+        overrides["synchronous"] = True
     config_fields = {f.name for f in dataclasses.fields(TASTrainConfig)}
     hyperparams = parse_key_values(args.hyperparams)
     overrides.update({k: v for k, v in hyperparams.items() if k in config_fields})

@@ -54,9 +54,11 @@ class TASExecutor(Executor):
     def __init__(self, selector: Selector, policy: ChunkingPolicy,
                  observation_space: spaces.Space, action_space: spaces.Space, k: int = 8,
                  prev_index: bool = True, deterministic: bool = True,
-                 residual: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None) -> None:
+                 residual: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+                 synchronous: bool = False) -> None:
         super().__init__(policy)
         self.residual = residual
+        self.synchronous = synchronous
         self.selector = selector
         self.observation_space, self.action_space = observation_space, action_space
         self.k, self.prev_index, self.deterministic = k, prev_index, deterministic
@@ -66,7 +68,8 @@ class TASExecutor(Executor):
     def reset(self, n_envs: int) -> None:
         super().reset(n_envs)
         self.engine = TASEngine(self.policy, n_envs, self.observation_space, self.action_space,
-                                self.k, prev_index=self.prev_index)
+                                self.k, prev_index=self.prev_index,
+                                synchronous=self.synchronous)
         self._started = False
 
     def step_trace(self) -> dict[str, np.ndarray]:

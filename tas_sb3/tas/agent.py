@@ -65,7 +65,8 @@ class TASAgent:
             raise ValueError(f"this run trained {c.method}; run it with agent.executor() (the "
                              "evaluation runner's interface), which applies the residual")
         return TASWrapper(env, self.base, k=c.k, coherence_coef=c.coherence_coef,
-                          sparse_reward=c.sparse_reward, prev_index=c.prev_index)
+                          sparse_reward=c.sparse_reward, prev_index=c.prev_index,
+                          synchronous=c.synchronous)
 
     def executor(self, deterministic: bool = True) -> TASExecutor:
         """The selector on the evaluation runner's interface (argmax by default)."""

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["NEWER", "NO_PATTERN", "OLDER", "PATTERN_NAMES", "SAME", "CandidateCache", "Selection"]
+__all__ = ["NEWER", "NO_PATTERN", "OLDER", "PATTERN_NAMES", "SAME", "CandidateCache", "Selection",
+           "SyncCandidateCache"]
 
 SAME, NEWER, OLDER = 0, 1, 2
 NO_PATTERN = -1
@@ -120,8 +121,11 @@ class CandidateCache:
             raise RuntimeError("select() before the first push() of an episode")
         if np.any((indices < 0) | (indices >= self.k)):
             raise ValueError(f"candidate indices must lie in [0, {self.k}), got {indices}")
-        oldest = np.minimum(self._count, self.k) - 1
-        return np.minimum(indices, oldest)
+        return np.minimum(indices, self._oldest_valid())
+
+    def _oldest_valid(self) -> np.ndarray:
+        """Index of each env's oldest valid candidate."""
+        return np.minimum(self._count, self.k) - 1
 
     def select(self, indices: np.ndarray) -> Selection:
         """Execute candidate ``indices[e]`` in every env ``e`` and remember it for the next step."""
@@ -143,4 +147,88 @@ class CandidateCache:
 
         self._prev_chunk[:] = chunk
         self._prev_index[:] = index
+        return Selection(index, action, pattern, successor, has_successor)
+
+
+class SyncCandidateCache(CandidateCache):
+    """The synchronous-candidates ablation (paper §V-E): every ``k`` steps, ``k`` chunks
+    predicted at once from the same observation; at block offset ``j`` the candidates are
+    position ``j`` of each.
+
+    Same interface as :class:`CandidateCache` (all candidates valid), plus :meth:`needs_block`
+    and :meth:`tick`. The chunks of a block are exchangeable samples, so they are shown rotated
+    by the offset — candidate ``i`` at offset ``j`` is chunk ``(i − j) mod k`` — which makes
+    continuing the previous chunk candidate ``prev + 1``, as in TAS: the selector's SAME flag
+    and the SAME/NEWER/OLDER codes keep their meaning (NEWER/OLDER here: another chunk of the
+    block).
+    """
+
+    def __init__(self, n_envs: int, k: int, horizon: int, action_dim: int) -> None:
+        super().__init__(n_envs, k, horizon, action_dim)
+        self._prev_offset = np.zeros(n_envs, dtype=np.int64)
+
+    def needs_block(self, envs: np.ndarray | None = None) -> np.ndarray:
+        """Which of ``envs`` start a new block with their next :meth:`push`, ``[len(envs)]``."""
+        return self._count[self._envs(envs)] % self.k == 0
+
+    def push(self, chunks: np.ndarray, envs: np.ndarray | None = None) -> None:
+        """A new block for each of ``envs``: ``[len(envs), k, l, action_dim]``."""
+        envs = self._envs(envs)
+        chunks = np.asarray(chunks, dtype=np.float32)
+        if chunks.shape != (len(envs), self.k, self.horizon, self.action_dim):
+            raise ValueError(f"blocks of shape {chunks.shape}, expected "
+                             f"{(len(envs), self.k, self.horizon, self.action_dim)}")
+        if not np.all(self.needs_block(envs)):
+            raise RuntimeError("push() of a block before the current one is used up")
+        self._chunks[envs] = chunks
+        self._count[envs] += 1
+
+    def tick(self, envs: np.ndarray | None = None) -> None:
+        """Advance ``envs`` one step within their block."""
+        envs = self._envs(envs)
+        if np.any(self.needs_block(envs)):
+            raise RuntimeError("tick() where a new block is due: push() one")
+        self._count[envs] += 1
+
+    def _oldest_valid(self) -> np.ndarray:
+        return np.full(self.n_envs, self.k - 1)  # a block's candidates all exist
+
+    def _offset(self, envs: np.ndarray) -> np.ndarray:
+        return (self._count[envs] - 1) % self.k
+
+    def mask(self, envs: np.ndarray | None = None) -> np.ndarray:
+        envs = self._envs(envs)
+        return np.broadcast_to(self._count[envs, None] > 0, (len(envs), self.k)).copy()
+
+    def _chunk_of(self, envs: np.ndarray, indices: np.ndarray) -> np.ndarray:
+        return (indices - self._offset(envs)[:, None] if indices.ndim == 2
+                else indices - self._offset(envs)) % self.k
+
+    def candidates(self, envs: np.ndarray | None = None) -> np.ndarray:
+        envs = self._envs(envs)
+        chunk = self._chunk_of(envs, np.broadcast_to(self._ages, (len(envs), self.k)))
+        return self._chunks[envs[:, None], chunk, self._offset(envs)[:, None]].copy()
+
+    def select(self, indices: np.ndarray) -> Selection:
+        index = self.clamp(indices)
+        rows = np.arange(self.n_envs)
+        offset = self._offset(rows)
+        chunk = self._chunks[rows, self._chunk_of(rows, index)]
+        action = chunk[rows, offset]
+
+        prev = self._prev_index
+        has_prev = prev >= 0
+        nxt = self._prev_offset + 1
+        has_successor = has_prev & (nxt < self.horizon)
+        successor = self._prev_chunk[rows, np.minimum(nxt, self.horizon - 1)]
+        successor[~has_successor] = 0.0
+        # A new block holds only newer chunks; within one, SAME continues the previous chunk.
+        same = index == (prev + 1) % self.k
+        pattern = np.where(same, SAME, np.where(index < prev + 1, NEWER, OLDER))
+        pattern = np.where(offset == 0, NEWER, pattern)
+        pattern = np.where(has_prev, pattern, NO_PATTERN)
+
+        self._prev_chunk[:] = chunk
+        self._prev_index[:] = index
+        self._prev_offset[:] = offset
         return Selection(index, action, pattern, successor, has_successor)

@@ -13,7 +13,7 @@ import torch
 from gymnasium import spaces
 
 from tas_sb3.chunking.base import as_numpy, check_chunk, check_chunking_policy
-from tas_sb3.tas.cache import PATTERN_NAMES, CandidateCache, Selection
+from tas_sb3.tas.cache import PATTERN_NAMES, CandidateCache, Selection, SyncCandidateCache
 
 __all__ = ["SuccessReward", "TASEngine"]
 
@@ -61,6 +61,9 @@ class TASEngine:
         ``info["is_success"]`` is true, else 0
     :param prev_index: add a ``"prev_index"`` key: one-hot of the index executed at the previous
         step (all zeros on an episode's first step)
+    :param synchronous: the paper's synchronous-candidates ablation instead of TAS's cache: every
+        ``k`` steps, ``k`` chunks sampled from the same observation (see
+        :class:`~tas_sb3.tas.cache.SyncCandidateCache`)
     """
 
     def __init__(
@@ -73,6 +76,7 @@ class TASEngine:
         coherence_coef: float = 0.0,
         sparse_reward: bool = False,
         prev_index: bool = True,
+        synchronous: bool = False,
     ) -> None:
         check_chunking_policy(base)
         if not isinstance(action_space, spaces.Box) or len(action_space.shape) != 1:
@@ -99,7 +103,9 @@ class TASEngine:
         self.prev_index = prev_index
         self.normalizer = getattr(base, "action_normalizer", None)
         self._encode = getattr(base, "encode", None)
-        self.cache = CandidateCache(n_envs, self.k, base.horizon, base.action_dim)
+        self.synchronous = synchronous
+        cache_class = SyncCandidateCache if synchronous else CandidateCache
+        self.cache = cache_class(n_envs, self.k, base.horizon, base.action_dim)
         self._history = np.zeros((n_envs, base.obs_horizon, *observation_space.shape),
                                  dtype=observation_space.dtype)
         self.success_reward = SuccessReward(n_envs, sparse_reward)
@@ -133,15 +139,39 @@ class TASEngine:
         return features
 
     def _predict(self, histories: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        """Chunks (and features) for a batch of histories: the one base call of a step."""
-        with torch.inference_mode():
-            chunks = self.base.predict_chunk(histories)
-        chunks = check_chunk(chunks, len(histories), self.base.horizon, self.base.action_dim)
+        """Chunks (and features) for a batch of histories: the one base call of a step.
+
+        Rows ``0 … n_envs − 1`` are the envs' histories, any further rows fresh episodes. With
+        ``synchronous``, only rows starting a block are predicted, ``k`` samples each:
+        ``[rows, k, l, A]``, zeros elsewhere.
+        """
+        horizon, a = self.base.horizon, self.base.action_dim
+        if not self.synchronous:
+            with torch.inference_mode():
+                chunks = self.base.predict_chunk(histories)
+            chunks = check_chunk(chunks, len(histories), horizon, a)
+        else:
+            need = np.ones(len(histories), dtype=bool)
+            need[:self.n_envs] = self.cache.needs_block()
+            chunks = np.zeros((len(histories), self.k, horizon, a), dtype=np.float32)
+            if need.any():
+                repeated = np.repeat(histories[need], self.k, axis=0)
+                with torch.inference_mode():
+                    samples = self.base.predict_chunk(repeated)
+                chunks[need] = check_chunk(samples, len(repeated), horizon, a).reshape(
+                    -1, self.k, horizon, a)
         features = None if self._encode is None else self._encode_batch(histories)
         return chunks, features
 
     def _store(self, chunks: np.ndarray, features: np.ndarray | None, envs: np.ndarray) -> None:
-        self.cache.push(chunks, envs)
+        if not self.synchronous:
+            self.cache.push(chunks, envs)
+        else:
+            need = self.cache.needs_block(envs)
+            if need.any():
+                self.cache.push(chunks[need], envs[need])
+            if not need.all():
+                self.cache.tick(envs[~need])
         if features is not None:
             self._features[envs] = features
 

@@ -136,6 +136,9 @@ class TASTrainConfig:
     """Map the obs to [-1, 1] with the base's obs bounds for the selector (pixels saturate tanh)."""
     prev_index: bool = True
     """Show the selector the index it executed last (and flag the SAME candidate)."""
+    synchronous: bool = False
+    """The synchronous-candidates ablation (paper §V-E): ``k`` chunks sampled from one
+    observation every ``k`` steps instead of TAS's cache of chunks from ``k`` timesteps."""
     policy: str = "TASPolicy"
     """Selector: TASPolicy, ImplicitMLPSelectorPolicy or ExplicitMLPSelectorPolicy."""
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
@@ -201,6 +204,9 @@ class TASTrainConfig:
         if self.residual != "none" and self.policy != "TASPolicy":
             raise ValueError(f"residual={self.residual!r} trains its own policy "
                              f"({self.policy_name}); leave policy at TASPolicy")
+        if self.synchronous and self.residual == "base":
+            raise ValueError("synchronous candidates are a TAS ablation: residual='base' "
+                             "selects nothing")
         if self.init_selector and self.residual not in ("tas-frozen", "joint"):
             raise ValueError("init_selector starts the selector of a tas-frozen or joint run")
         if self.vec_env not in ("dummy", "subproc"):
@@ -323,7 +329,8 @@ def make_train_env(config: TASTrainConfig, base: Any) -> VecEnv:
     fns = [lambda: make_env(config)] * config.n_envs
     venv = DummyVecEnv(fns) if config.vec_env == "dummy" else SubprocVecEnv(fns)
     tas_kwargs = {"k": config.k, "coherence_coef": config.coherence_coef,
-                  "sparse_reward": config.sparse_reward, "prev_index": config.prev_index}
+                  "sparse_reward": config.sparse_reward, "prev_index": config.prev_index,
+                  "synchronous": config.synchronous}
     tas: VecEnv
     if config.residual == "none":
         tas = TASVecEnvWrapper(venv, base, **tas_kwargs)
@@ -800,7 +807,8 @@ def tas_executor(model: PPO, base: Any, config: TASTrainConfig,
     residual = (None if config.residual == "none"
                 else ResidualAction(base, spaces_[1], config.residual_scale))
     return TASExecutor(model, base, *spaces_, k=config.k, prev_index=config.prev_index,
-                       deterministic=deterministic, residual=residual)
+                       deterministic=deterministic, residual=residual,
+                       synchronous=config.synchronous)
 
 
 def final_evaluation(model: PPO, base: Any, config: TASTrainConfig,

@@ -40,6 +40,8 @@ class TASVecEnvWrapper(VecEnvWrapper):
     :param coherence_coef: λ of the coherence penalty (paper §IV-B)
     :param sparse_reward: train on success only, as the paper does
     :param prev_index: add the ``"prev_index"`` key (what the selector executed last)
+    :param synchronous: the synchronous-candidates ablation (``k`` chunks sampled from one
+        observation every ``k`` steps) instead of TAS's multi-timestep cache
     """
 
     def __init__(
@@ -50,9 +52,11 @@ class TASVecEnvWrapper(VecEnvWrapper):
         coherence_coef: float = 0.0,
         sparse_reward: bool = False,
         prev_index: bool = True,
+        synchronous: bool = False,
     ) -> None:
         engine = TASEngine(base_policy, venv.num_envs, venv.observation_space, venv.action_space,
-                           k, coherence_coef, sparse_reward, prev_index)
+                           k, coherence_coef, sparse_reward, prev_index,
+                           synchronous)
         super().__init__(venv, engine.observation_space, spaces.Discrete(engine.k))
         self.engine = engine
         self.base_policy = base_policy

@@ -58,6 +58,8 @@ class TASWrapper(gym.Wrapper[dict[str, np.ndarray], np.int64, Any, Any]):
     :param coherence_coef: λ of the coherence penalty (paper §IV-B)
     :param sparse_reward: train on success only, as the paper does
     :param prev_index: add the ``"prev_index"`` key (what the selector executed last)
+    :param synchronous: the synchronous-candidates ablation (``k`` chunks sampled from one
+        observation every ``k`` steps) instead of TAS's multi-timestep cache
     """
 
     def __init__(
@@ -68,10 +70,11 @@ class TASWrapper(gym.Wrapper[dict[str, np.ndarray], np.int64, Any, Any]):
         coherence_coef: float = 0.0,
         sparse_reward: bool = False,
         prev_index: bool = True,
+        synchronous: bool = False,
     ) -> None:
         super().__init__(env)
         self.engine = TASEngine(base_policy, 1, env.observation_space, env.action_space, k,
-                                coherence_coef, sparse_reward, prev_index)
+                                coherence_coef, sparse_reward, prev_index, synchronous)
         self.base_policy = base_policy
         self.k = self.engine.k
         self.action_space = gym.spaces.Discrete(self.k)
