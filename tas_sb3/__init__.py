@@ -7,6 +7,7 @@ and the selector policy names (``PPO("TASPolicy", env)``).
 from tas_sb3 import envs as _envs  # noqa: F401  (gymnasium registrations)
 from tas_sb3.chunking import ChunkingPolicy, MinMaxNormalizer, load_chunking_policy
 from tas_sb3.data import ReplayBuffer, load_pusht_demos
+from tas_sb3.finetune import register_finetune_policy
 from tas_sb3.tas import (
     CandidateCache,
     CandidateFrame,
@@ -30,6 +31,7 @@ __version__ = "0.1.0"
 # "TASPolicy" & co. as policy names of PPO, A2C and MaskablePPO, as the envs are registered.
 register_policies()
 register_residual_policies()  # "ResidualPolicy", "TASResidualPolicy"
+register_finetune_policy()  # "FineTunePolicy"
 
 __all__ = ["CandidateCache", "CandidateFrame", "ChunkingPolicy", "ExplicitMLPSelectorPolicy",
            "ImplicitMLPSelectorPolicy", "MinMaxNormalizer", "ReplayBuffer", "ResidualPolicy",

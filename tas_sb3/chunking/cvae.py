@@ -83,6 +83,10 @@ class CVAEPolicy(TorchChunkingPolicy):
         kl = 0.5 * (mu.pow(2) + logvar.exp() - 1.0 - logvar).sum(dim=1).mean()
         return {"loss": recon + self.config.kl_weight * kl, "recon": recon, "kl": kl}
 
+    def mean_chunk(self, obs: torch.Tensor) -> torch.Tensor:
+        """The decoder at the prior's mean, ``z = 0``."""
+        return self.decode(obs, torch.zeros(obs.shape[0], self.config.latent_dim))
+
     def sample(self, obs: torch.Tensor) -> torch.Tensor:
         z = torch.zeros(obs.shape[0], self.config.latent_dim)
         if self.config.sample_prior:

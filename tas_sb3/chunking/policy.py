@@ -248,6 +248,11 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
     def sample(self, obs: torch.Tensor) -> torch.Tensor:
         """Normalized ``[B, c, *obs_shape]`` -> normalized ``[B, l, action_dim]`` chunk."""
 
+    def mean_chunk(self, obs: torch.Tensor) -> torch.Tensor:
+        """A differentiable, deterministic chunk for normalized ``obs`` (RL fine-tuning acts
+        around it); the deterministic bases' :meth:`sample`."""
+        return self.sample(obs)
+
     # --- checkpoints ------------------------------------------------------------------------
 
     def save(self, path: str | Path, metadata: dict[str, Any] | None = None) -> Path:

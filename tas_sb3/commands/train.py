@@ -41,6 +41,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--n-envs", type=int, default=None, help="parallel envs (default 64)")
     p.add_argument("--n-timesteps", type=int, default=None, help="env steps to train for")
     p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--finetune", action="store_true",
+                   help="the RL FineTune baseline: PPO on the base's own weights, in chunks of k")
     p.add_argument("--synchronous", action="store_true",
                    help="ablation: k chunks sampled from one observation every k steps")
     p.add_argument("--sync-episodes", action="store_true",
@@ -88,6 +90,8 @@ def run(args: argparse.Namespace) -> int:
         overrides["sync_episodes"] = True
     if args.synchronous:
         overrides["synchronous"] = True
+    if args.finetune:
+        overrides["finetune"] = True
     config_fields = {f.name for f in dataclasses.fields(TASTrainConfig)}
     hyperparams = parse_key_values(args.hyperparams)
     overrides.update({k: v for k, v in hyperparams.items() if k in config_fields})

@@ -55,6 +55,7 @@ from tas_sb3.evaluation import EvalResult, evaluate
 from tas_sb3.executors.base import Executor
 from tas_sb3.executors.tas import TASExecutor
 from tas_sb3.executors.vanilla import OpenLoopExecutor
+from tas_sb3.finetune import ChunkMacroWrapper, FineTuneExecutor
 from tas_sb3.tas.policies import CandidateFrame
 from tas_sb3.tas.residual import (
     STAGE_FROZEN,
@@ -153,6 +154,9 @@ class TASTrainConfig:
     """Residual scale in the base's normalized action units (ResiP: 0.1)."""
     residual_threshold: float = 0.5
     """``tas-frozen``/``joint``: rolling training success that switches the residual on."""
+    finetune: bool = False
+    """The RL FineTune baseline instead of TAS: PPO on the base's own weights, acting in
+    chunks of ``k`` actions (``tas_sb3.finetune``)."""
     init_selector: str | None = None
     """``tas-frozen``/``joint``: a TAS run folder or shipped selector whose selector and value
     network start the policy: stage 1 is done, the residual is on from the start (the run's
@@ -204,6 +208,10 @@ class TASTrainConfig:
         if self.residual != "none" and self.policy != "TASPolicy":
             raise ValueError(f"residual={self.residual!r} trains its own policy "
                              f"({self.policy_name}); leave policy at TASPolicy")
+        if self.finetune and (self.residual != "none" or self.synchronous
+                              or self.init_selector):
+            raise ValueError("finetune trains the base itself: it takes no residual, "
+                             "synchronous candidates or init_selector")
         if self.synchronous and self.residual == "base":
             raise ValueError("synchronous candidates are a TAS ablation: residual='base' "
                              "selects nothing")
@@ -260,13 +268,21 @@ class TASTrainConfig:
     @property
     def policy_name(self) -> str:
         """The SB3 policy this run trains."""
+        if self.finetune:
+            return "FineTunePolicy"
         return {"none": self.policy, "base": "ResidualPolicy"}.get(self.residual,
                                                                   "TASResidualPolicy")
 
     @property
     def method(self) -> str:
         """What the run trains, as its results name it (``final_eval.json``'s key)."""
-        return RESIDUAL_METHODS[self.residual]
+        return "finetune" if self.finetune else RESIDUAL_METHODS[self.residual]
+
+    @property
+    def env_steps_per_step(self) -> int:
+        """Env steps per SB3 timestep: ``k`` for FineTune's macro steps (at most: an episode
+        can end inside one), else 1. Step counts of the run are in env steps."""
+        return self.k if self.finetune else 1
 
     @property
     def ppo_kwargs(self) -> dict[str, Any]:
@@ -278,7 +294,8 @@ RESIDUAL_METHODS = {"none": "tas", "base": "residual", "tas-frozen": "tas-frozen
                     "joint": "tas+residual"}
 """``TASTrainConfig.residual`` -> the method's name in results."""
 METHOD_LABELS = {"tas": "TAS", "residual": "residual RL", "tas-frozen+residual":
-                 "TAS(frozen) + residual", "tas+residual": "TAS + residual"}
+                 "TAS(frozen) + residual", "tas+residual": "TAS + residual",
+                 "finetune": "RL FineTune"}
 
 _PPO_KEYS = {"learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda",
              "clip_range", "clip_range_vf", "normalize_advantage", "ent_coef", "vf_coef",
@@ -326,6 +343,11 @@ def make_train_env(config: TASTrainConfig, base: Any) -> VecEnv:
     """``n_envs`` task envs → :class:`TASVecEnvWrapper` (one batched base call per step; or the
     residual wrapper of ``config.residual``) → ``VecMonitor`` (episode returns, lengths and
     ``is_success`` for SB3's logger)."""
+    if config.finetune:
+        fns = [lambda: ChunkMacroWrapper(make_env(config), base, config.k,
+                                         config.sparse_reward)] * config.n_envs
+        venv = DummyVecEnv(fns) if config.vec_env == "dummy" else SubprocVecEnv(fns)
+        return VecMonitor(venv, info_keywords=("is_success",))
     fns = [lambda: make_env(config)] * config.n_envs
     venv = DummyVecEnv(fns) if config.vec_env == "dummy" else SubprocVecEnv(fns)
     tas_kwargs = {"k": config.k, "coherence_coef": config.coherence_coef,
@@ -387,6 +409,8 @@ class PotentialShaping(VecEnvWrapper):
 def selector_policy_kwargs(config: TASTrainConfig, base: Any) -> dict[str, Any]:
     """The selector's input frame (and obs bounds) and temperature, plus
     ``config.policy_kwargs``."""
+    if config.finetune:
+        return {"base": config.base, "n_action_steps": config.k, **config.policy_kwargs}
     if config.residual == "base":
         return dict(config.policy_kwargs)
     kwargs: dict[str, Any] = {"candidate_frame": CandidateFrame.for_base(
@@ -563,8 +587,12 @@ class TrainMonitor(BaseCallback):
         self.last_eval = ""
         self.best_eval = -1.0
 
+    @property
+    def env_steps(self) -> int:
+        return self.num_timesteps * self.config.env_steps_per_step
+
     def _on_training_start(self) -> None:
-        self.steps_at_start = self.num_timesteps
+        self.steps_at_start = self.env_steps
         self.wall_start = time.time()
         # A resumed run continues its learning curve.
         rows = _read_curve(self.curve_path)
@@ -574,21 +602,21 @@ class TrainMonitor(BaseCallback):
             evals = [float(r["eval_success"]) for r in rows if r["eval_success"] != ""]
             self.best_eval = max(evals, default=-1.0)
         freq_eval, freq_ckpt = self.config.eval_freq, self.config.checkpoint_freq
-        self.next_eval = (self.num_timesteps // freq_eval + 1) * freq_eval if freq_eval else 0
-        self.next_checkpoint = (self.num_timesteps // freq_ckpt + 1) * freq_ckpt
+        self.next_eval = (self.env_steps // freq_eval + 1) * freq_eval if freq_eval else 0
+        self.next_checkpoint = (self.env_steps // freq_ckpt + 1) * freq_ckpt
         self.task = self.progress.add_task("train", total=self.total,
-                                           completed=self.num_timesteps, stats="")
+                                           completed=self.env_steps, stats="")
         self.progress.start()
 
     def _on_step(self) -> bool:
         # With sync_episodes only the steps of unfinished episodes are decisions trained on.
         active = self.locals.get("active")
         self.decisions += int(active.sum()) if active is not None else self.training_env.num_envs
-        self.progress.update(self.task, completed=self.num_timesteps)
+        self.progress.update(self.task, completed=self.env_steps)
         return True
 
     def _on_rollout_end(self) -> None:
-        steps = self.num_timesteps
+        steps = self.env_steps
         self.updates += 1  # the PPO update that follows this rollout
         wall = self.wall_offset + time.time() - self.wall_start
         sps = (steps - self.steps_at_start) / max(time.time() - self.wall_start, 1e-9)
@@ -748,7 +776,7 @@ def train(config: TASTrainConfig, resume: bool = False, command: str | None = No
             write_switch(run_dir, model.num_timesteps, config)
             console.print(f"selector and value network from {config.init_selector} "
                           f"({source.model.num_timesteps:,} env steps of TAS); residual on")
-        elif config.warm_start_steps and config.residual != "base":
+        elif config.warm_start_steps and config.residual != "base" and not config.finetune:
             model.num_timesteps = warm_start(model, config.warm_start_steps,
                                              config.warm_start_smoothing, config.k)
             console.print(f"warm start: cloned open-loop choices from "
@@ -768,7 +796,8 @@ def train(config: TASTrainConfig, resume: bool = False, command: str | None = No
         stage = STAGE_FROZEN if config.residual == "tas-frozen" else STAGE_JOINT
         schedule = ResidualSchedule(stage, config.residual_threshold)
         callbacks.append(schedule)
-    remaining = config.n_timesteps - model.num_timesteps
+    scale = config.env_steps_per_step
+    remaining = (config.n_timesteps - model.num_timesteps * scale) // scale
     if remaining > 0:
         model.learn(remaining, callback=callbacks, reset_num_timesteps=False, tb_log_name="PPO")
     if schedule is not None and schedule.switched_at is not None:
@@ -776,7 +805,7 @@ def train(config: TASTrainConfig, resume: bool = False, command: str | None = No
         console.print(f"residual switched on at {schedule.switched_at:,} env steps")
     model.save(run_dir / "model.zip")
     # The final state is the latest checkpoint too, so --resume continues from it.
-    model.save(run_dir / "checkpoints" / f"step_{model.num_timesteps}.zip")
+    model.save(run_dir / "checkpoints" / f"step_{model.num_timesteps * scale}.zip")
     venv.close()
 
     final: dict[str, Any] = {}
@@ -801,6 +830,8 @@ def tas_executor(model: PPO, base: Any, config: TASTrainConfig,
     probe = make_env(config)
     spaces_ = (probe.observation_space, probe.action_space)
     probe.close()
+    if config.finetune:
+        return FineTuneExecutor(model, base, config.k)
     if config.residual == "base":
         return ResidualExecutor(model, base, OpenLoopExecutor(base, n_action_steps=config.k),
                                 *spaces_, config.residual_scale, config.normalize_obs)
@@ -824,7 +855,8 @@ def final_evaluation(model: PPO, base: Any, config: TASTrainConfig,
                           base_seed=config.eval_seed, name=key)
         result.save(config.run_dir / "final_eval" / key)
         results[key] = result.summary()
-    final = {**results, "method": method, "env_steps": model.num_timesteps, "n_episodes": n,
+    steps = model.num_timesteps * config.env_steps_per_step
+    final = {**results, "method": method, "env_steps": steps, "n_episodes": n,
              "eval_seed": config.eval_seed}
     (config.run_dir / "final_eval.json").write_text(json.dumps(final, indent=2) + "\n")
 
@@ -833,7 +865,7 @@ def final_evaluation(model: PPO, base: Any, config: TASTrainConfig,
     for column in ("executor", "SR", "95% CI", "max coverage", "length"):
         table.add_column(column, justify="left" if column == "executor" else "right")
     for label, s in ((f"base, Vanilla-O ({config.k} steps)", results["base"]),
-                     (f"{METHOD_LABELS[method]} ({model.num_timesteps:,} env steps)",
+                     (f"{METHOD_LABELS[method]} ({steps:,} env steps)",
                       results[method])):
         table.add_row(label, f"{100 * s['success_rate']:.1f}%",
                       f"[{100 * s['success_ci_low']:.1f}, {100 * s['success_ci_high']:.1f}]",
