@@ -15,6 +15,7 @@ _COMMANDS: tuple[str, ...] = (
     "tas_sb3.commands.eval",
     "tas_sb3.commands.analyze",
     "tas_sb3.commands.replay",
+    "tas_sb3.commands.report",
     "tas_sb3.commands.train",
 )
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import argparse
 import json
+import shlex
 from typing import Any
 
 
@@ -19,3 +21,19 @@ def parse_key_values(items: list[str]) -> dict[str, Any]:
         except json.JSONDecodeError:
             out[key] = value
     return out
+
+
+def command_line(command: str, args: argparse.Namespace) -> str:
+    """The ``tas-sb3 <command>`` line these parsed arguments stand for (for ``command.txt``)."""
+    parts = ["tas-sb3", command]
+    for key, value in vars(args).items():
+        if key in ("command", "func") or value is None or value is False or value == []:
+            continue
+        flag = "--" + key.replace("_", "-")
+        if value is True:
+            parts.append(flag)
+        elif isinstance(value, list):
+            parts += [flag, *(shlex.quote(str(v)) for v in value)]
+        else:
+            parts += [flag, shlex.quote(str(value))]
+    return " ".join(parts)

@@ -25,6 +25,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from tas_sb3.commands import command_line
+
 EXECUTOR_NAMES = ("open-loop", "closed-loop", "ema", "bid-o", "bid-c", "tas")
 
 
@@ -149,6 +151,7 @@ def run(args: argparse.Namespace) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "summary.json").write_text(json.dumps(summaries, indent=2) + "\n")
         (args.out / "summary.md").write_text(markdown_table(title, summaries))
+        (args.out / "command.txt").write_text(command_line("eval", args) + "\n")
         with (args.out / "summary.csv").open("w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=list(summaries[0]))
             writer.writeheader()

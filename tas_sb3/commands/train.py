@@ -16,10 +16,9 @@ episodes; everything lands in ``<log-folder>/<name>/`` (see ``tas_sb3.tas.train`
 from __future__ import annotations
 
 import argparse
-import shlex
 from pathlib import Path
 
-from tas_sb3.commands import parse_key_values
+from tas_sb3.commands import command_line, parse_key_values
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -106,21 +105,5 @@ def run(args: argparse.Namespace) -> int:
             config = dataclasses.replace(config, n_timesteps=args.n_timesteps)
     else:
         config = TASTrainConfig.for_env(args.env, obs_type, **overrides)
-    train(config, resume=args.resume, command=command_line(args))
+    train(config, resume=args.resume, command=command_line("train", args))
     return 0
-
-
-def command_line(args: argparse.Namespace) -> str:
-    """The ``tas-sb3 train`` command these parsed arguments stand for (for ``command.txt``)."""
-    parts = ["tas-sb3", "train"]
-    for key, value in vars(args).items():
-        if key in ("command", "func") or value is None or value is False or value == []:
-            continue
-        flag = "--" + key.replace("_", "-")
-        if value is True:
-            parts.append(flag)
-        elif isinstance(value, list):
-            parts += [flag, *(shlex.quote(str(v)) for v in value)]
-        else:
-            parts += [flag, shlex.quote(str(value))]
-    return " ".join(parts)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -65,6 +66,10 @@ class EvalResult:
 
     name: str
     episodes: list[EpisodeRecord]
+    wall_time_s: float = math.nan
+    """Seconds the evaluation took."""
+    base_seed: int | None = None
+    """Seed of episode 0 (episode i: base_seed + i)."""
 
     @property
     def n_episodes(self) -> int:
@@ -88,7 +93,8 @@ class EvalResult:
                 "success_rate": k / n if n else math.nan, "success_ci_low": low,
                 "success_ci_high": high, "mean_max_coverage": mean("max_coverage"),
                 "mean_length": mean("length"), "mean_speed": mean("mean_speed"),
-                "mean_acceleration": mean("mean_acceleration")}
+                "mean_acceleration": mean("mean_acceleration"),
+                "base_seed": self.base_seed, "wall_time_s": round(self.wall_time_s, 1)}
 
     def save(self, folder: str | Path) -> Path:
         """``episodes.json`` (per-episode log), ``episodes.csv`` and ``summary.json``."""
@@ -161,6 +167,7 @@ def evaluate(executor: Executor, make_env: Callable[[], gym.Env], n_episodes: in
     """
     if n_episodes < 1 or n_envs < 1:
         raise ValueError(f"n_episodes and n_envs must be >= 1, got {n_episodes}, {n_envs}")
+    started = time.perf_counter()
     torch.manual_seed(base_seed)
     envs = [make_env() for _ in range(min(n_envs, n_episodes))]
     executor.reset(len(envs))
@@ -202,4 +209,4 @@ def evaluate(executor: Executor, make_env: Callable[[], gym.Env], n_episodes: in
     for env in envs:
         env.close()
     records.sort(key=lambda r: r.episode)
-    return EvalResult(name or executor.name, records)
+    return EvalResult(name or executor.name, records, time.perf_counter() - started, base_seed)

@@ -1,0 +1,214 @@
+"""The results page: ``docs/results.md`` from the run folders named in a manifest.
+
+Two steps, one command (``tas-sb3 report``)::
+
+    tas-sb3 report --collect     # run folders (runs/...) -> results/cells.json (the snapshot)
+    tas-sb3 report               # results/cells.json -> docs/results.md and docs/figures/
+
+``results/manifest.json`` lists the cells: where each number comes from (an evaluation folder
+written by ``tas-sb3 eval --out``, and for trained methods the ``tas-sb3 train`` run folder).
+The snapshot keeps, per cell, the evaluation summary (SR, Wilson CI, MS, speed, acceleration,
+episodes, seeds), the training facts (env steps, wall time, command) and the learning curve, so
+the page and its figures are regenerated exactly from files in the repo; ``--collect`` refreshes
+the snapshot where the run folders exist.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["PAPER", "collect", "render"]
+
+PAPER: dict[str, dict[str, tuple[float, float | None]]] = {
+    # Table II (PushT, keypoints): executor -> (SR %, MS) per base.
+    "pusht/MLP": {"Vanilla-O": (33.0, 0.662), "Vanilla-C": (0.2, 0.222), "EMA": (33.2, 0.678),
+                  "TAS": (88.2, 0.921), "FineTune": (2.1, 0.792)},
+    "pusht/CVAE": {"Vanilla-O": (39.5, 0.776), "Vanilla-C": (3.7, 0.361), "EMA": (43.8, 0.780),
+                   "BID-O": (43.1, 0.793), "BID-C": (5.5, 0.407), "TAS": (95.3, 0.970),
+                   "FineTune": (2.3, 0.861)},
+    "pusht/VQ-BeT": {"Vanilla-O": (46.0, 0.704), "Vanilla-C": (30.2, 0.560),
+                     "EMA": (42.6, 0.651), "BID-O": (43.4, 0.676), "BID-C": (23.1, 0.487),
+                     "TAS": (78.1, 0.829)},
+    "pusht/DP": {"Vanilla-O": (72.6, 0.938), "Vanilla-C": (64.9, 0.884), "EMA": (74.1, 0.919),
+                 "BID-O": (73.3, 0.934), "BID-C": (65.8, 0.877), "TAS": (96.0, 0.980)},
+    # Table V (selector architectures, PushT + MLP).
+    "selector/MLP": {"space-aware (TASPolicy)": (88.2, 0.9205),
+                     "implicit MLP": (76.9, 0.8631), "explicit MLP": (58.5, 0.7772)},
+}
+"""The paper's numbers, shown beside ours."""
+
+ROW_ORDER = ("Vanilla-O", "Vanilla-C", "EMA", "BID-O", "BID-C", "FineTune", "TAS")
+COL_ORDER = ("MLP", "CVAE", "VQ-BeT", "DP")
+
+
+def _read_csv(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _train_facts(run: Path) -> dict[str, Any]:
+    """Env steps, wall time, command and learning curve of a ``tas-sb3 train`` run folder."""
+    rows = _read_csv(run / "learning_curve.csv")
+    final = json.loads((run / "final_eval.json").read_text()) \
+        if (run / "final_eval.json").exists() else {}
+    command = (run / "command.txt").read_text().strip().splitlines() \
+        if (run / "command.txt").exists() else []
+    curve = [{"env_steps": int(r["env_steps"]), "eval_success": float(r["eval_success"]),
+              "ci_low": float(r["eval_ci_low"]), "ci_high": float(r["eval_ci_high"])}
+             for r in rows if r["eval_success"] != ""]
+    return {"run": str(run), "env_steps": final.get("env_steps", int(rows[-1]["env_steps"])),
+            "wall_time_s": float(rows[-1]["wall_time_s"]), "command": command[:1],
+            "curve": curve}
+
+
+def collect(manifest: Path, snapshot: Path) -> list[dict[str, Any]]:
+    """Read every cell of ``manifest`` from its folders into ``snapshot``; a cell whose folders
+    are missing keeps its previous snapshot entry (or is reported missing)."""
+    entries = json.loads(manifest.read_text())
+    old = {_key(c): c for c in json.loads(snapshot.read_text())} if snapshot.exists() else {}
+    cells, missing = [], []
+    for entry in entries:
+        folder = Path(entry["eval"])
+        if not (folder / "summary.json").exists():
+            if _key(entry) in old:
+                cells.append(old[_key(entry)])
+            else:
+                missing.append(entry)
+            continue
+        summaries = {s["name"]: s for s in json.loads((folder / "summary.json").read_text())}
+        if entry["executor"] not in summaries:
+            raise ValueError(f"{folder}/summary.json has no executor {entry['executor']!r}; "
+                             f"it has {sorted(summaries)}")
+        summary = dict(summaries[entry["executor"]])
+        if summary.get("base_seed") is None:
+            summary["base_seed"] = entry.get("seed")
+        command = (folder / "command.txt").read_text().strip() \
+            if (folder / "command.txt").exists() else entry.get("command", "")
+        cell = {**entry, "summary": summary, "eval_command": command}
+        if entry.get("train"):
+            cell["training"] = _train_facts(Path(entry["train"]))
+        cells.append(cell)
+    snapshot.parent.mkdir(parents=True, exist_ok=True)
+    snapshot.write_text(json.dumps(cells, indent=1) + "\n")
+    if missing:
+        names = ", ".join(f"{m['table']}/{m['col']}/{m['row']}" for m in missing)
+        raise FileNotFoundError(f"no evaluation folder for: {names}")
+    return cells
+
+
+def _key(entry: dict[str, Any]) -> tuple[str, str, str]:
+    return (entry["table"], entry["col"], entry["row"])
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.1f}%"
+
+
+def _cell_line(cell: dict[str, Any], paper: tuple[float, float | None] | None) -> str:
+    s = cell["summary"]
+    seeds = (f"{s['base_seed']}..{s['base_seed'] + s['n_episodes'] - 1}"
+             if s.get("base_seed") is not None else "?")
+    train = cell.get("training")
+    steps = f"{train['env_steps']:,}" if train else "—"
+    wall = f"{train['wall_time_s'] / 60:.0f} min" if train else "—"
+    paper_sr = f"{paper[0]:.1f}%" if paper else "—"
+    paper_ms = f"{paper[1]:.3f}" if paper and paper[1] is not None else "—"
+    return (f"| {cell['row']} | {_pct(s['success_rate'])} | [{_pct(s['success_ci_low'])}, "
+            f"{_pct(s['success_ci_high'])}] | {s['mean_max_coverage']:.3f} | "
+            f"{s['mean_speed']:.2f} | {s['mean_acceleration']:.2f} | {s['n_episodes']} | "
+            f"{seeds} | {steps} | {wall} | {paper_sr} | {paper_ms} |")
+
+
+def _table(title: str, cells: Sequence[dict[str, Any]], paper: dict[str, Any]) -> list[str]:
+    lines = [f"### {title}", "",
+             "| method | SR | 95% CI | MS | speed | accel | episodes | seeds | env steps (RL) "
+             "| RL wall time | paper SR | paper MS |",
+             "|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|"]
+    order = {name: i for i, name in enumerate(ROW_ORDER)}
+    for cell in sorted(cells, key=lambda c: (order.get(c["row"], len(order)), c["row"])):
+        lines.append(_cell_line(cell, paper.get(cell["row"])))
+    lines.append("")
+    for c in cells:
+        if c.get("note"):
+            lines.append(f"- {c['row']}: {c['note']}")
+    commands = list(dict.fromkeys(c["eval_command"] for c in cells if c.get("eval_command")))
+    trains = list(dict.fromkeys(c["training"]["command"][0] for c in cells
+                                if c.get("training") and c["training"]["command"]))
+    lines += [f"- evaluated by `{cmd}`" for cmd in commands]
+    lines += [f"- trained by `{cmd}`" for cmd in trains]
+    lines.append("")
+    return lines
+
+
+def _plot_curves(groups: dict[str, list[dict[str, Any]]], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for label, curve in groups.items():
+        if not curve:
+            continue
+        x = [p["env_steps"] for p in curve]
+        y = [100 * p["eval_success"] for p in curve]
+        lo = [100 * max(p["eval_success"] - p["ci_low"], 0) for p in curve]
+        hi = [100 * max(p["ci_high"] - p["eval_success"], 0) for p in curve]
+        ax.errorbar(x, y, yerr=[lo, hi], fmt="o-", capsize=2, label=label)
+    ax.set(xlabel="env steps", ylabel="success rate (%)", ylim=(0, 100), title=title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def render(snapshot: Path, out: Path, figures: Path, intro: str = "") -> str:
+    """``out`` (markdown) and the figures from the snapshot; returns the markdown."""
+    cells = json.loads(snapshot.read_text())
+    tables: dict[str, list[dict[str, Any]]] = {}
+    for cell in cells:
+        tables.setdefault(f"{cell['table']}/{cell['col']}", []).append(cell)
+    lines = ["# Results", "",
+             "Generated by `tas-sb3 report` from `results/cells.json` (refresh it from the run "
+             "folders with `tas-sb3 report --collect`); do not edit by hand.", ""]
+    if intro:
+        lines += [intro.strip(), ""]
+    titles = {"pusht": "PushT (keypoints), base {col} — paper Table II",
+              "selector": "Selector architectures, PushT + {col} — paper Table V",
+              "coherence": "Coherence penalty λ, PushT + {col} — paper Table VI (on One Leg)",
+              "sync": "Synchronous candidates vs TAS, PushT + {col} — paper Fig. 5",
+              "residual": "Residual RL, PushT + {col} — paper Fig. 7"}
+    def order(key: str) -> tuple[int, int, str]:
+        table, col = key.split("/", 1)
+        return (list(titles).index(table) if table in titles else len(titles),
+                COL_ORDER.index(col) if col in COL_ORDER else len(COL_ORDER), key)
+
+    for key in sorted(tables, key=order):
+        table, col = key.split("/", 1)
+        title = titles.get(table, "{col}").format(col=col)
+        lines += _table(title, tables[key], PAPER.get(key, {}))
+        if table == "residual":
+            curves = {c["row"]: c["training"]["curve"] for c in tables[key] if c.get("training")}
+            name = f"residual-{col.lower()}-curves.png"
+            _plot_curves(curves, figures / name, title.split(" — ")[0])
+            lines += [f"![{title}](figures/{name})", ""]
+    tas = {col: c["training"]["curve"] for key, group in tables.items()
+           for c in group if key.startswith("pusht/") and c["row"] == "TAS"
+           and c.get("training") for col in [key.split("/", 1)[1]]}
+    if tas:
+        _plot_curves(tas, figures / "pusht-tas-curves.png",
+                     "TAS on PushT (keypoints): evaluation success vs env steps")
+        lines += ["### TAS success against env steps, all PushT bases", "",
+                  "Periodic evaluations of each run (argmax selector, 100 episodes, seeds "
+                  "100000 …; the tables above use held-out seeds). The paper trains 76.8M env "
+                  "steps per run.", "", "![TAS curves](figures/pusht-tas-curves.png)", ""]
+    text = "\n".join(lines).rstrip() + "\n"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    return text
