@@ -79,7 +79,10 @@ def collect(manifest: Path, snapshot: Path) -> list[dict[str, Any]]:
             else:
                 missing.append(entry)
             continue
-        summaries = {s["name"]: s for s in json.loads((folder / "summary.json").read_text())}
+        data = json.loads((folder / "summary.json").read_text())
+        # tas-sb3 eval writes a list of executors; one evaluation folder (e.g. a train run's
+        # final_eval/<method>/) holds one summary.
+        summaries = {s["name"]: s for s in (data if isinstance(data, list) else [data])}
         if entry["executor"] not in summaries:
             raise ValueError(f"{folder}/summary.json has no executor {entry['executor']!r}; "
                              f"it has {sorted(summaries)}")
