@@ -60,9 +60,11 @@ def _train_facts(run: Path) -> dict[str, Any]:
     curve = [{"env_steps": int(r["env_steps"]), "eval_success": float(r["eval_success"]),
               "ci_low": float(r["eval_ci_low"]), "ci_high": float(r["eval_ci_high"])}
              for r in rows if r["eval_success"] != ""]
-    return {"run": str(run), "env_steps": final.get("env_steps", int(rows[-1]["env_steps"])),
-            "wall_time_s": float(rows[-1]["wall_time_s"]), "command": command[:1],
-            "curve": curve}
+    steps = final.get("env_steps", int(rows[-1]["env_steps"]))
+    # A checkpoint evaluated out of a longer run: the wall time when it was written.
+    upto = [r for r in rows if int(r["env_steps"]) <= steps] or rows[:1]
+    return {"run": str(run), "env_steps": steps, "wall_time_s": float(upto[-1]["wall_time_s"]),
+            "command": command[:1], "curve": [p for p in curve if p["env_steps"] <= steps]}
 
 
 def collect(manifest: Path, snapshot: Path) -> list[dict[str, Any]]:
