@@ -22,10 +22,10 @@ import torch
 from stable_baselines3 import PPO
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import eval_tas_checkpoint  # noqa: E402
+import eval_tas_checkpoint
 
-from tas_sb3.evaluation import evaluate  # noqa: E402
-from tas_sb3.tas.train import TASTrainConfig, load_base, make_env, tas_executor  # noqa: E402
+from tas_sb3.evaluation import evaluate
+from tas_sb3.tas.train import TASTrainConfig, load_base, make_env, tas_executor
 
 
 def main(argv: list[str] | None = None) -> None:
