@@ -12,6 +12,7 @@ import sys
 
 _COMMANDS: tuple[str, ...] = (
     "tas_sb3.commands.bc",
+    "tas_sb3.commands.collect",
     "tas_sb3.commands.eval",
     "tas_sb3.commands.analyze",
     "tas_sb3.commands.replay",

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -15,7 +17,7 @@ import numpy as np
 
 from tas_sb3.data import load_pusht_demos
 
-__all__ = ["TASKS", "Demos", "Task", "get_task", "pusht_keypoint_obs"]
+__all__ = ["TASKS", "Demos", "Task", "get_task", "load_npz_demos", "pusht_keypoint_obs"]
 
 
 @dataclass(frozen=True)
@@ -54,9 +56,31 @@ def _pusht_keypoint_demos() -> Demos:
     return Demos(pusht_keypoint_obs(ds["keypoint"], ds["state"]), ds["action"], ds.episode_ends)
 
 
+def load_npz_demos(path: str | Path) -> Demos:
+    """Demonstrations written by ``tas-sb3 collect`` (``obs``, ``action``, ``episode_ends``)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no demonstration file {path}")
+    with np.load(path) as data:
+        missing = sorted({"obs", "action", "episode_ends"} - set(data.files))
+        if missing:
+            raise ValueError(f"{path} is not a tas-sb3 demonstration file: {missing} missing")
+        return Demos(data["obs"], data["action"], data["episode_ends"])
+
+
+def _peg_insertion_demos() -> Demos:
+    # 50 scripted demonstrations (tas-sb3 collect --env peg-insertion --episodes 50 --seed 0),
+    # as the paper uses 50 per FurnitureBench task.
+    path = resources.files("tas_sb3").joinpath("data", "assets", "peg_insertion_demos.npz")
+    return load_npz_demos(Path(str(path)))
+
+
 TASKS: dict[str, Task] = {
     "pusht-keypoints": Task("pusht-keypoints", "tas_sb3/PushT-v0", _pusht_keypoint_demos,
                             {"obs_type": "keypoints"}),
+    "peg-insertion": Task("peg-insertion", "tas_sb3/PegInsertion-v0", _peg_insertion_demos),
+    "peg-insertion-noisy": Task("peg-insertion-noisy", "tas_sb3/PegInsertionNoisy-v0",
+                                _peg_insertion_demos),
 }
 
 

@@ -31,6 +31,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="run folder (default runs/bc/<env>-<arch>-s<seed>)")
     p.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY:VALUE",
                    help="override fields of the policy config or of BCConfig (JSON values)")
+    p.add_argument("--data", type=Path, default=None,
+                   help="demonstrations from tas-sb3 collect (.npz) instead of the task's own")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
     p.set_defaults(func=run)
 
@@ -49,7 +51,12 @@ def run(args: argparse.Namespace) -> int:
     if unknown:
         raise SystemExit(f"unknown hyperparameters {unknown}; policy: {sorted(policy_fields)}, "
                          f"bc: {sorted(bc_fields)}")
-    demos = task.load_demos()
+    if args.data is not None:
+        from tas_sb3.tasks import load_npz_demos
+
+        demos = load_npz_demos(args.data)
+    else:
+        demos = task.load_demos()
     policy_kwargs = {k: v for k, v in overrides.items() if k in policy_fields}
     policy_kwargs.setdefault("obs_shape", tuple(demos.obs.shape[1:]))
     policy_kwargs.setdefault("action_dim", int(demos.actions.shape[1]))

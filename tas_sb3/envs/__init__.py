@@ -18,3 +18,11 @@ if "tas_sb3/PushT-v0" not in gymnasium.registry:
 if "tas_sb3/ChunkPositionToy-v0" not in gymnasium.registry:
     gymnasium.register(id="tas_sb3/ChunkPositionToy-v0",
                        entry_point="tas_sb3.envs.toy:ChunkPositionEnv")
+
+# MuJoCo peg insertion (the FurnitureBench one_leg analogue) and its noisy variant (paper
+# Table I noise on the observation); 200 control steps at 10 Hz.
+for _id, _entry in (("tas_sb3/PegInsertion-v0", "tas_sb3.envs.insertion:PegInsertionEnv"),
+                    ("tas_sb3/PegInsertionNoisy-v0",
+                     "tas_sb3.envs.insertion:make_noisy_peg_insertion")):
+    if _id not in gymnasium.registry:
+        gymnasium.register(id=_id, entry_point=_entry, max_episode_steps=200)
