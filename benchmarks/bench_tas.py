@@ -10,7 +10,8 @@ All ratios are measured side by side in one run, single-threaded torch, ``DummyV
    TAS's own cost), and executing the selector's choices (PushT's physics cost then depends on
    the behaviour too: pushing the block takes more contact solving than hovering).
 2. ``TASVecEnvWrapper`` vs a ``DummyVecEnv`` of ``TASWrapper`` s, 64 envs (goal ≥ 5×), on PushT
-   and on the toy env (whose step costs nothing, leaving the TAS machinery alone).
+   and on the toy env (whose step costs nothing, leaving the TAS machinery alone), and with a
+   diffusion base (reported: on a CPU its denoiser is compute-bound).
 3. PPO ``learn()`` env steps/s at 64 envs with the trainer's PPO settings, and with SB3's
    defaults for reference (goal ≥ 6,000).
 4. Peak resident memory of a fresh process training TAS on 256 PushT envs (goal ≤ 4 GB).
@@ -146,12 +147,33 @@ def batching_gain(base, config: TASTrainConfig, n: int, steps: int) -> None:
               f"{t_single / t_batched:.1f}x (goal >= 5x)")
 
 
+def diffusion_batching_gain(config: TASTrainConfig, n: int, steps: int) -> None:
+    """Part 2 with the default (small) diffusion base, untrained: its cost does not depend on
+    the weights. On a CPU the denoiser is compute-bound, so batching gains far less."""
+    from tas_sb3.chunking import MinMaxNormalizer
+    from tas_sb3.chunking.diffusion import DiffusionConfig, DiffusionPolicy
+
+    cfg = DiffusionConfig(obs_shape=(20,), action_dim=2, obs_horizon=2, horizon=32)
+    base = DiffusionPolicy(cfg, MinMaxNormalizer(np.zeros(20), np.full(20, 512.0)),
+                           MinMaxNormalizer(np.zeros(2), np.full(2, 512.0)))
+    batched = TASVecEnvWrapper(DummyVecEnv([pusht] * n), base, k=config.k)
+    single = DummyVecEnv([lambda: TASWrapper(pusht(), base, k=config.k)] * n)
+    t_batched, t_single = seconds_per_step(selector_step(batched, None),
+                                           selector_step(single, None), n=steps, block=2)
+    print(f"2. PushT, diffusion base ({cfg.num_inference_steps} DDIM steps, UNet "
+          f"{cfg.down_dims}), {n} envs: TASVecEnvWrapper {n / t_batched:,.0f} steps/s, "
+          f"DummyVecEnv of TASWrappers {n / t_single:,.0f} steps/s -> "
+          f"{t_single / t_batched:.1f}x")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--base", default="pusht-keypoints-mlp",
                         help="MLP base: shipped name or checkpoint folder")
     parser.add_argument("--steps", type=int, default=300, help="vec steps per rollout timing")
     parser.add_argument("--ppo-timesteps", type=int, default=64 * 128 * 6)
+    parser.add_argument("--diffusion-steps", type=int, default=6,
+                        help="vec steps per timing with the diffusion base (slow)")
     parser.add_argument("--parts", type=int, nargs="+", default=[1, 2, 3, 4],
                         help="which measurements to run")
     args = parser.parse_args()
@@ -164,6 +186,7 @@ def main() -> None:
         rollout_overhead(base, config, n, args.steps)
     if 2 in args.parts:
         batching_gain(base, config, n, args.steps)
+        diffusion_batching_gain(config, n, args.diffusion_steps)
     if 3 in args.parts:
         ppo_venv = TASVecEnvWrapper(DummyVecEnv([pusht] * n), base, k=config.k)
         ours = ppo_steps_per_second(ppo_venv, base, config, config.ppo_kwargs,
