@@ -30,6 +30,7 @@ __all__ = [
     "ChunkingPolicy",
     "MinMaxNormalizer",
     "as_numpy",
+    "check_action_space",
     "check_chunk",
     "check_chunking_policy",
 ]
@@ -127,3 +128,16 @@ def check_chunking_policy(policy: Any) -> None:
                              f"must be a positive int, got {value!r}")
     if not callable(policy.predict_chunk):
         raise TypeError(f"{type(policy).__name__}.predict_chunk must be callable")
+
+
+def check_action_space(policy: Any, action_space: Any, purpose: str) -> None:
+    """Raise if ``action_space`` is not a 1-D ``Box`` of ``policy.action_dim`` entries;
+    ``purpose`` starts the message (e.g. ``"TAS selects among continuous actions"``)."""
+    from gymnasium import spaces
+
+    if not isinstance(action_space, spaces.Box) or len(action_space.shape) != 1:
+        raise TypeError(f"{purpose}: the env's action space must be a 1-D "
+                        f"gymnasium.spaces.Box, got {action_space}")
+    if action_space.shape[0] != policy.action_dim:
+        raise ValueError(f"the base policy predicts {policy.action_dim}-D actions but the env's "
+                         f"action space is {action_space.shape[0]}-D")

@@ -12,7 +12,12 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from tas_sb3.chunking.base import as_numpy, check_chunk, check_chunking_policy
+from tas_sb3.chunking.base import (
+    as_numpy,
+    check_action_space,
+    check_chunk,
+    check_chunking_policy,
+)
 from tas_sb3.tas.cache import PATTERN_NAMES, CandidateCache, Selection, SyncCandidateCache
 
 __all__ = ["SuccessReward", "TASEngine"]
@@ -79,12 +84,7 @@ class TASEngine:
         synchronous: bool = False,
     ) -> None:
         check_chunking_policy(base)
-        if not isinstance(action_space, spaces.Box) or len(action_space.shape) != 1:
-            raise TypeError(f"TAS selects among continuous actions: the env's action space must "
-                            f"be a 1-D gymnasium.spaces.Box, got {action_space}")
-        if action_space.shape[0] != base.action_dim:
-            raise ValueError(f"the base policy predicts {base.action_dim}-D actions but the env's "
-                             f"action space is {action_space.shape[0]}-D")
+        check_action_space(base, action_space, "TAS selects among continuous actions")
         if not isinstance(observation_space, spaces.Box):
             raise TypeError(f"the base policy reads a stack of array observations: the env's "
                             f"observation space must be a gymnasium.spaces.Box, got "

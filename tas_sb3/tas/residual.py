@@ -35,7 +35,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 from torch import nn
 from torch.distributions import Categorical, Normal
 
-from tas_sb3.chunking.base import check_chunking_policy
+from tas_sb3.chunking.base import check_action_space, check_chunking_policy
 from tas_sb3.executors.base import Executor
 from tas_sb3.executors.tas import split_joint_action
 from tas_sb3.executors.vanilla import OpenLoopExecutor
@@ -77,12 +77,7 @@ class ResidualAction:
     """
 
     def __init__(self, base: Any, action_space: spaces.Space, scale: float = 0.1) -> None:
-        if not isinstance(action_space, spaces.Box) or len(action_space.shape) != 1:
-            raise TypeError(f"residual RL corrects continuous actions: the env's action space "
-                            f"must be a 1-D gymnasium.spaces.Box, got {action_space}")
-        if action_space.shape[0] != base.action_dim:
-            raise ValueError(f"the base policy predicts {base.action_dim}-D actions but the env's "
-                             f"action space is {action_space.shape[0]}-D")
+        check_action_space(base, action_space, "residual RL corrects continuous actions")
         if not scale > 0:
             raise ValueError(f"residual_scale must be > 0, got {scale!r}")
         self.scale = float(scale)
