@@ -1,7 +1,8 @@
 """tas-sb3: Temporal Action Selection for action-chunking policies, on Stable-Baselines3.
 
-Importing the package registers its environments with gymnasium (``tas_sb3/PushT-v0``, ...)
-and the selector policy names (``PPO("TASPolicy", env)``).
+Importing the package registers its environments with gymnasium (``tas_sb3/PushT-v0``,
+``tas_sb3/PegInsertion-v0``, ...) and its policy names with SB3 (``PPO("TASPolicy", env)``,
+``"ResidualPolicy"``, ``"TASResidualPolicy"``, ``"FineTunePolicy"``).
 """
 
 from tas_sb3 import envs as _envs  # noqa: F401  (gymnasium registrations)
