@@ -43,8 +43,10 @@ def main(argv: list[str] | None = None) -> None:
     shutil.copy(args.run / "checkpoints" / f"{args.checkpoint}.zip", config.run_dir / "model.zip")
     shutil.copy(args.run / "learning_curve.csv", config.run_dir / "learning_curve.csv")
     (config.run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+    trained = (args.run / "command.txt").read_text() if (args.run / "command.txt").exists() \
+        else ""
     (config.run_dir / "command.txt").write_text(
-        f"source run {args.run}, checkpoint {args.checkpoint}\n"
+        f"{trained}# checkpoint {args.checkpoint} of {args.run}, evaluated by:\n"
         f"python benchmarks/eval_tas_checkpoint.py {' '.join(argv or sys.argv[1:])}\n")
     model = PPO.load(config.run_dir / "model.zip", device="cpu")
     final_evaluation(model, load_base(config.base), config, Console())

@@ -101,6 +101,8 @@ def run(args: argparse.Namespace) -> int:
         if args.name is None:
             raise SystemExit("--resume needs --name (the run folder under --log-folder)")
         config = TASTrainConfig.load(Path(args.log_folder) / args.name)
+        # The run continues where it lies now (a run folder may have been moved or copied).
+        config = dataclasses.replace(config, log_folder=args.log_folder)
         if args.n_timesteps is not None:
             config = dataclasses.replace(config, n_timesteps=args.n_timesteps)
     else:

@@ -13,6 +13,7 @@ run folder the same way: both hold ``config.json`` (a :class:`TASTrainConfig`) a
 
 from __future__ import annotations
 
+import csv
 import json
 import shutil
 from dataclasses import dataclass
@@ -137,6 +138,13 @@ def _model_card(name: str, config: TASTrainConfig, final: dict[str, Any],
                 f"{100 * s['success_ci_high']:.1f}] | {s['mean_max_coverage']:.3f} |")
 
     seeds = f"{final['eval_seed']}..{final['eval_seed'] + final['n_episodes'] - 1}"
+    wall = "(not recorded)"
+    curve = run_folder / "learning_curve.csv"
+    if curve.exists():
+        with curve.open(newline="") as f:
+            rows = [r for r in csv.DictReader(f) if int(r["env_steps"]) <= final["env_steps"]]
+        if rows:
+            wall = f"{float(rows[-1]['wall_time_s']) / 60:.0f} min on 2 CPU cores (shared)"
     command = (run_folder / "command.txt").read_text().strip() \
         if (run_folder / "command.txt").exists() else "(not recorded)"
     return "\n".join([
@@ -169,6 +177,11 @@ def _model_card(name: str, config: TASTrainConfig, final: dict[str, Any],
         f"{config.frame_scale}; obs normalized: {config.normalize_obs}; "
         f"prev_index: {config.prev_index}; warm start: {config.warm_start_steps:,} steps",
         f"- PPO: {json.dumps(config.ppo_kwargs)}",
-        f"- command: `{command.splitlines()[0]}`",
+        f"- wall time: {wall}",
+        "- commands:",
+        "",
+        "```bash",
+        *command.splitlines(),
+        "```",
         "",
     ])
