@@ -15,6 +15,9 @@ from tas_sb3.cli import main
 from tas_sb3.envs.insertion import (
     CLEARANCE,
     PEG_HALF,
+    PEG_HOME,
+    RANDOMIZATION,
+    SOCKET_HOME,
     WALL_HEIGHT,
     PegInsertionEnv,
     ScriptedInserter,
@@ -38,8 +41,8 @@ def test_reset_distribution():
     for seed in range(30):
         obs, info = env.reset(seed=seed)
         peg, quat, socket, ee = obs[0:3], obs[3:7], obs[7:10], obs[10:13]
-        assert -0.2 <= peg[0] <= -0.05 and abs(peg[1]) <= 0.15
-        assert 0.05 <= socket[0] <= 0.2 and abs(socket[1]) <= 0.15 and socket[2] == 0
+        assert np.all(np.abs(peg[:2] - PEG_HOME) <= RANDOMIZATION + 1e-3)
+        assert np.all(np.abs(socket[:2] - SOCKET_HOME) <= RANDOMIZATION) and socket[2] == 0
         assert peg[2] == pytest.approx(PEG_HALF[2], abs=1e-3)
         np.testing.assert_allclose(quat, [1, 0, 0, 0], atol=1e-6)
         assert ee[2] == pytest.approx(0.2, abs=1e-3) and obs[16] == pytest.approx(0.06)

@@ -1,5 +1,6 @@
 """Peg insertion in MuJoCo: grasp a square peg, carry it, insert it into a tight square socket
-(the FurnitureBench one_leg analogue; leg 3 × 3 × 8.75 cm, 1 mm clearance per side).
+(the FurnitureBench one_leg analogue; leg 3 × 3 × 8.75 cm, 1 mm clearance per side; peg and
+socket placed within ±1.5 cm of their nominal positions, FurnitureBench's "low" randomization).
 
 A parallel gripper is driven at 10 Hz by Cartesian end-effector position targets plus a
 gripper command: action ``[x, y, z, grip]`` (metres; grip −1 open … 1 closed). The target moves
@@ -24,6 +25,9 @@ PEG_HALF = np.array([0.015, 0.015, 0.04375])
 CLEARANCE = 0.001
 WALL_HEIGHT = 0.03
 WALL_THICK = 0.01
+PEG_HOME = np.array([-0.1, 0.0])
+SOCKET_HOME = np.array([0.12, 0.0])
+RANDOMIZATION = 0.015
 
 _XML = """
 <mujoco model="peg_insertion">
@@ -157,13 +161,14 @@ class PegInsertionEnv(gym.Env[np.ndarray, np.ndarray]):
         super().reset(seed=seed)
         rng = self.np_random
         mujoco.mj_resetData(self.model, self.data)
-        peg_xy = np.array([rng.uniform(-0.2, -0.05), rng.uniform(-0.15, 0.15)])
-        socket_xy = np.array([rng.uniform(0.05, 0.2), rng.uniform(-0.15, 0.15)])
+        # FurnitureBench's "low" randomization: parts within ±1.5 cm of their nominal places.
+        peg_xy = PEG_HOME + rng.uniform(-RANDOMIZATION, RANDOMIZATION, 2)
+        socket_xy = SOCKET_HOME + rng.uniform(-RANDOMIZATION, RANDOMIZATION, 2)
         self.model.body_pos[self._socket, :2] = socket_xy
         q = self.data.qpos
         q[self._peg_qpos:self._peg_qpos + 3] = [*peg_xy, PEG_HALF[2]]
         q[self._peg_qpos + 3:self._peg_qpos + 7] = [1, 0, 0, 0]
-        hand = np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), 0.2])
+        hand = np.array([*rng.uniform(-0.02, 0.02, 2), 0.2])
         q[self._hand_qpos:self._hand_qpos + 3] = hand
         q[self._hand_qpos + 3:self._hand_qpos + 7] = [1, 0, 0, 0]
         self.data.mocap_pos[0] = hand
