@@ -35,6 +35,8 @@ PAPER: dict[str, dict[str, tuple[float, float | None]]] = {
                      "TAS": (78.1, 0.829)},
     "pusht/DP": {"Vanilla-O": (72.6, 0.938), "Vanilla-C": (64.9, 0.884), "EMA": (74.1, 0.919),
                  "BID-O": (73.3, 0.934), "BID-C": (65.8, 0.877), "TAS": (96.0, 0.980)},
+    # Tables III-IV (FurnitureBench one_leg, MLP base): our peg insertion is its analogue.
+    "mujoco/MLP": {"Vanilla-O": (50.0, None), "Vanilla-O (noisy)": (23.0, None)},
     # Table V (selector architectures, PushT + MLP).
     "selector/MLP": {"space-aware (TASPolicy)": (88.2, 0.9205),
                      "implicit MLP": (76.9, 0.8631), "explicit MLP": (58.5, 0.7772)},
@@ -93,6 +95,12 @@ def collect(manifest: Path, snapshot: Path) -> list[dict[str, Any]]:
             summary["base_seed"] = entry.get("seed")
         command = (folder / "command.txt").read_text().strip() \
             if (folder / "command.txt").exists() else entry.get("command", "")
+        run_commands = Path(entry.get("train", "")) / "command.txt"
+        if not (folder / "command.txt").exists() and entry.get("train") and run_commands.exists():
+            # A checkpoint evaluated out of its run: the evaluation's own command.
+            evals = [line for line in run_commands.read_text().splitlines()
+                     if line.startswith("python benchmarks/")]
+            command = evals[-1] if evals else command
         cell = {**entry, "summary": summary, "eval_command": command}
         if entry.get("train"):
             cell["training"] = _train_facts(Path(entry["train"]))
@@ -113,6 +121,13 @@ def _pct(x: float) -> str:
     return f"{100 * x:.1f}%"
 
 
+def _num(x: float, digits: int = 2) -> str:
+    """A metric for a table: "—" when it was not measured (NaN), small values to 3 figures."""
+    if x != x:  # NaN
+        return "—"
+    return f"{x:.3g}" if 0 < abs(x) < 0.1 else f"{x:.{digits}f}"
+
+
 def _cell_line(cell: dict[str, Any], paper: tuple[float, float | None] | None) -> str:
     s = cell["summary"]
     seeds = (f"{s['base_seed']}..{s['base_seed'] + s['n_episodes'] - 1}"
@@ -123,8 +138,8 @@ def _cell_line(cell: dict[str, Any], paper: tuple[float, float | None] | None) -
     paper_sr = f"{paper[0]:.1f}%" if paper else "—"
     paper_ms = f"{paper[1]:.3f}" if paper and paper[1] is not None else "—"
     return (f"| {cell['row']} | {_pct(s['success_rate'])} | [{_pct(s['success_ci_low'])}, "
-            f"{_pct(s['success_ci_high'])}] | {s['mean_max_coverage']:.3f} | "
-            f"{s['mean_speed']:.2f} | {s['mean_acceleration']:.2f} | {s['n_episodes']} | "
+            f"{_pct(s['success_ci_high'])}] | {_num(s['mean_max_coverage'], 3)} | "
+            f"{_num(s['mean_speed'])} | {_num(s['mean_acceleration'])} | {s['n_episodes']} | "
             f"{seeds} | {steps} | {wall} | {paper_sr} | {paper_ms} |")
 
 
@@ -134,7 +149,13 @@ def _table(title: str, cells: Sequence[dict[str, Any]], paper: dict[str, Any]) -
              "| RL wall time | paper SR | paper MS |",
              "|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|"]
     order = {name: i for i, name in enumerate(ROW_ORDER)}
-    for cell in sorted(cells, key=lambda c: (order.get(c["row"], len(order)), c["row"])):
+
+    def rank(cell: dict[str, Any]) -> tuple[int, int, str]:
+        # The base first, then the paper's row order, then the rest as listed.
+        return (0 if cell["row"].startswith("base") else 1,
+                order.get(cell["row"], len(order)), "")
+
+    for cell in sorted(cells, key=rank):
         lines.append(_cell_line(cell, paper.get(cell["row"])))
     lines.append("")
     for c in cells:
@@ -188,7 +209,9 @@ def render(snapshot: Path, out: Path, figures: Path, intro: str = "") -> str:
               "selector": "Selector architectures, PushT + {col} — paper Table V",
               "coherence": "Coherence penalty λ, PushT + {col} — paper Table VI (on One Leg)",
               "sync": "Synchronous candidates vs TAS, PushT + {col} — paper Fig. 5",
-              "residual": "Residual RL, PushT + {col} — paper Fig. 7"}
+              "residual": "Residual RL, PushT + {col} — paper Fig. 7",
+              "mujoco": "MuJoCo peg insertion (one_leg analogue), base {col} — paper Tables "
+                        "III–IV (one_leg)"}
     def order(key: str) -> tuple[int, int, str]:
         table, col = key.split("/", 1)
         return (list(titles).index(table) if table in titles else len(titles),
@@ -210,9 +233,11 @@ def render(snapshot: Path, out: Path, figures: Path, intro: str = "") -> str:
         _plot_curves(tas, figures / "pusht-tas-curves.png",
                      "TAS on PushT (keypoints): evaluation success vs env steps")
         lines += ["### TAS success against env steps, all PushT bases", "",
-                  "Periodic evaluations of each run (argmax selector, 100 episodes, seeds "
-                  "100000 …; the tables above use held-out seeds). The paper trains 76.8M env "
-                  "steps per run.", "", "![TAS curves](figures/pusht-tas-curves.png)", ""]
+                  "Periodic evaluations of each run (argmax selector, 100 episodes on the "
+                  "seeds of its config: 100000 … for the MLP and CVAE runs, 300000 … for "
+                  "VQ-BeT), so each point is noisier than the tables' 500 episodes. The paper "
+                  "trains 76.8M env steps per run.", "",
+                  "![TAS curves](figures/pusht-tas-curves.png)", ""]
     text = "\n".join(lines).rstrip() + "\n"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
