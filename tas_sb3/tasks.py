@@ -37,6 +37,9 @@ class Task:
     env_id: str
     load_demos: Callable[[], Demos]
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    bc_defaults: dict[str, Any] = field(default_factory=dict)
+    """``BCConfig`` fields ``tas-sb3 bc`` uses for this task unless ``--hyperparams`` says
+    otherwise."""
 
     def make_env(self, **overrides: Any) -> gym.Env:
         import tas_sb3  # noqa: F401  (registers the env ids)
@@ -68,20 +71,28 @@ def load_npz_demos(path: str | Path) -> Demos:
         return Demos(data["obs"], data["action"], data["episode_ends"])
 
 
-def _peg_insertion_demos() -> Demos:
-    # 50 scripted demonstrations (tas-sb3 collect --env peg-insertion --episodes 50 --seed 0),
-    # as the paper uses 50 per FurnitureBench task.
-    path = resources.files("tas_sb3").joinpath("data", "assets", "peg_insertion_demos.npz")
-    return load_npz_demos(Path(str(path)))
+def _bundled_demos(name: str) -> Callable[[], Demos]:
+    """The 50 scripted demonstrations shipped for an assembly task (``tas-sb3 collect --env
+    <name> --episodes 50 --seed 0``), as the paper uses 50 per FurnitureBench task."""
+    def load() -> Demos:
+        path = resources.files("tas_sb3").joinpath("data", "assets", f"{name}_demos.npz")
+        return load_npz_demos(Path(str(path)))
+    return load
 
 
 TASKS: dict[str, Task] = {
     "pusht-keypoints": Task("pusht-keypoints", "tas_sb3/PushT-v0", _pusht_keypoint_demos,
                             {"obs_type": "keypoints"}),
-    "peg-insertion": Task("peg-insertion", "tas_sb3/PegInsertion-v0", _peg_insertion_demos),
-    "peg-insertion-noisy": Task("peg-insertion-noisy", "tas_sb3/PegInsertionNoisy-v0",
-                                _peg_insertion_demos),
 }
+# MuJoCo assemblies: trained on noise-free demonstrations, evaluated clean and noisy.
+for _task, _env in (("peg-insertion", "PegInsertion"), ("peg-and-cap", "PegAndCap"),
+                    ("two-pegs", "TwoPegs")):
+    # Upright parts barely tilt in the demonstrations: a 0.1 floor on the normalizer's
+    # ranges keeps the paper's 0.02 rad rotation noise from becoming inputs of ±10.
+    _bc = {"obs_min_span": 0.1}
+    TASKS[_task] = Task(_task, f"tas_sb3/{_env}-v0", _bundled_demos(_task), bc_defaults=_bc)
+    TASKS[f"{_task}-noisy"] = Task(f"{_task}-noisy", f"tas_sb3/{_env}Noisy-v0",
+                                   _bundled_demos(_task), bc_defaults=_bc)
 
 
 def get_task(name: str) -> Task:

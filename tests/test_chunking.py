@@ -238,3 +238,16 @@ def test_shipped_checkpoints_load_by_name(name):
     assert policy.metadata["eval"]["open-loop"]["n_episodes"] >= 500
     chunk = policy.predict_chunk(np.full((3, policy.obs_horizon, 20), 256.0))
     assert chunk.shape == (3, policy.horizon, 2) and policy.horizon in (8, 32)
+
+
+def test_normalizer_min_span_widens_only_nearly_constant_dimensions():
+    data = np.array([[0.0, 1.0, 5.0], [0.2, 1.001, 5.0], [0.1, 0.999, 5.0]], np.float32)
+    plain = MinMaxNormalizer.fit(data)
+    wide = MinMaxNormalizer.fit(data, min_span=0.1)
+    np.testing.assert_allclose(wide.low, [0.0, 0.95, 4.95], atol=1e-6)
+    np.testing.assert_allclose(wide.high, [0.2, 1.05, 5.05], atol=1e-6)
+    # 0.01 off on the nearly constant entry: 10 (of a ±1 range) plain, 0.2 with the floor.
+    x = np.array([0.1, 1.01, 5.0], np.float32)
+    assert plain.normalize(x)[1] == pytest.approx(10.0, rel=1e-3)
+    assert wide.normalize(x)[1] == pytest.approx(0.2, rel=1e-3)
+    np.testing.assert_allclose(wide.unnormalize(wide.normalize(x)), x, atol=1e-6)

@@ -137,3 +137,34 @@ def test_runner_metrics_on_a_known_outcome(n_envs, tmp_path):
                       "length": 7, "total_reward": 7.0, "mean_speed": 7.0,
                       "mean_acceleration": 2.0}
     assert (tmp_path / "episodes.csv").read_text().startswith("episode,seed,success")
+
+
+class TwoStageByOdds(gym.Env):
+    """Two subtasks: episode ``seed`` completes ``seed % 3`` of them (0, 1 or 2) in 3 steps."""
+
+    observation_space = gym.spaces.Box(-1, 1, (1,), np.float32)
+    action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.goal, self.t = seed % 3, 0
+        return np.zeros(1, np.float32), {"subtasks_done": 0, "n_subtasks": 2}
+
+    def step(self, action):
+        self.t += 1
+        done = min(self.t, self.goal)
+        return (np.zeros(1, np.float32), 0.0, self.t == 3, False,
+                {"subtasks_done": done, "n_subtasks": 2, "is_success": done == 2})
+
+
+def test_runner_reports_subtask_success_rates_with_intervals():
+    result = evaluate(ClosedLoopExecutor(StampPolicy()), TwoStageByOdds, 9, n_envs=4,
+                      base_seed=0, progress=False)
+    s = result.summary()
+    # Seeds 0..8 complete 0,1,2,0,1,2,0,1,2 subtasks: SR1 = 6/9, SR2 = 3/9 = success.
+    assert s["sr1"] == pytest.approx(6 / 9) and s["sr2"] == pytest.approx(3 / 9)
+    assert s["success_rate"] == s["sr2"]
+    assert (s["sr1_ci_low"], s["sr1_ci_high"]) == pytest.approx(wilson_interval(6, 9))
+    assert [e.subtasks_done for e in result.episodes] == [0, 1, 2] * 3
+    assert "sr1" not in evaluate(ClosedLoopExecutor(StampPolicy()), lambda: gym.make(
+        "tas_sb3/ChunkPositionToy-v0"), 2, progress=False).summary()

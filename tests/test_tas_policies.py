@@ -116,6 +116,19 @@ def test_candidate_frame_offsets_from_a_normalized_reference():
     np.testing.assert_allclose(inputs(obs)[0].numpy(), [5, 0, 7.5, 1, -2, 0, 0, 1, 0])
 
 
+def test_candidate_frame_leaves_a_dimension_without_reference_as_it_is():
+    # A gripper-like second dimension (-1): only scaled; the first is offset from obs[1].
+    base = StepStampChunkPolicy(action_normalizer=MinMaxNormalizer(np.zeros(2), np.full(2, 10.)))
+    frame = CandidateFrame.for_base(base, reference_indices=(1, -1), scale=(2.5, 5.0))
+    space = spaces.Dict({"obs": spaces.Box(-1, 1, (2,)), "candidates": spaces.Box(-1, 1, (1, 2)),
+                         "mask": spaces.Box(0, 1, (1,))})
+    inputs = SelectorInputs(space, frame)
+    obs = {"obs": torch.tensor([[9.0, 7.5]]),                 # reference obs[1] = 7.5 -> 0.5
+           "candidates": torch.tensor([[[1.0, 1.0]]]), "mask": torch.tensor([[1.0]])}
+    # (1 - 0.5) / 0.5 = 1 and (1 - 0) / 1 = 1, in normalized units (scales 2.5 / 5 of 10 / 2).
+    np.testing.assert_allclose(inputs(obs)[0].numpy(), [9, 7.5, 1, 1, 1])
+
+
 def test_same_flag_follows_the_previous_index():
     venv = make_venv(1)
     model = PPO("TASPolicy", venv, n_steps=8, batch_size=8, seed=0)

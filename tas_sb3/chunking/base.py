@@ -69,10 +69,16 @@ class MinMaxNormalizer:
         object.__setattr__(self, "high", high)
 
     @classmethod
-    def fit(cls, data: np.ndarray) -> MinMaxNormalizer:
-        """Bounds from data of shape ``[N, *shape]``."""
+    def fit(cls, data: np.ndarray, min_span: float = 0.0) -> MinMaxNormalizer:
+        """Bounds from data of shape ``[N, *shape]``; a dimension that varies by less than
+        ``min_span`` gets bounds that wide around its centre (so that noise on an entry that
+        was nearly constant in the data, e.g. an upright part's tilt, is not blown up)."""
         data = np.asarray(data, dtype=np.float32)
-        return cls(data.min(axis=0), data.max(axis=0))
+        low, high = data.min(axis=0), data.max(axis=0)
+        if min_span > 0:
+            centre, half = (low + high) / 2, np.maximum(high - low, min_span) / 2
+            low, high = np.minimum(low, centre - half), np.maximum(high, centre + half)
+        return cls(low, high)
 
     @property
     def scale(self) -> np.ndarray:

@@ -61,6 +61,10 @@ class BCConfig:
     """Decay of the weight EMA that is validated and exported; ``None`` exports raw weights."""
     obs_noise: float = 0.0
     """Std of Gaussian noise added to normalized observations during training (augmentation)."""
+    obs_min_span: float = 0.0
+    """Narrowest observation range the normalizer maps onto [-1, 1], in env units: entries
+    nearly constant in the demonstrations (an upright part's tilt) would otherwise turn sensor
+    noise into huge inputs. The MuJoCo tasks default to 0.1 (``Task.bc_defaults``)."""
     val_fraction: float = 0.05
     """Share of episodes held out for validation (at least one when > 0)."""
     eval_every: int = 500
@@ -84,8 +88,10 @@ class BCConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"BCConfig.{name} must be a positive int, got {value!r}")
-        if self.lr <= 0 or self.weight_decay < 0 or self.obs_noise < 0 or self.warmup_steps < 0:
-            raise ValueError("BCConfig: lr must be > 0; weight_decay, obs_noise, warmup_steps >= 0")
+        if self.lr <= 0 or self.weight_decay < 0 or self.obs_noise < 0 or self.warmup_steps < 0 \
+                or self.obs_min_span < 0:
+            raise ValueError("BCConfig: lr must be > 0; weight_decay, obs_noise, warmup_steps, "
+                             "obs_min_span >= 0")
         if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
             raise ValueError(f"BCConfig.ema_decay must be in (0, 1) or None, got {self.ema_decay}")
         if self.pad_after is not None and self.pad_after < 0:
@@ -236,7 +242,7 @@ def train_bc(policy: TorchChunkingPolicy, obs: np.ndarray, actions: np.ndarray,
     windows = BCWindows(obs, actions, episode_ends, policy.obs_horizon, policy.horizon,
                         pad_after=cfg.pad_after)
     obs_w, act_w = (x.numpy() for x in windows.get(torch.arange(len(windows))))
-    policy.fit_normalizers(obs, actions, obs_w, act_w)
+    policy.fit_normalizers(obs, actions, obs_w, act_w, cfg.obs_min_span)
     # Normalized once up front: a step then only indexes two dense tensors.
     obs_wn = torch.from_numpy(policy.obs_normalizer.normalize(obs_w))
     target_w = torch.from_numpy(policy.normalize_chunk(obs_w, act_w))

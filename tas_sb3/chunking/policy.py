@@ -218,9 +218,10 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
         return self.offset_normalizer.unnormalize(chunk_n) + self._reference(obs_history)
 
     def fit_normalizers(self, obs: np.ndarray, actions: np.ndarray, obs_windows: np.ndarray,
-                        action_windows: np.ndarray) -> None:
-        """Refit all bounds: per step (``obs``, ``actions``) and per window (the offsets)."""
-        self.obs_normalizer = MinMaxNormalizer.fit(obs)
+                        action_windows: np.ndarray, obs_min_span: float = 0.0) -> None:
+        """Refit all bounds: per step (``obs``, ``actions``) and per window (the offsets);
+        ``obs_min_span``: see :meth:`MinMaxNormalizer.fit`."""
+        self.obs_normalizer = MinMaxNormalizer.fit(obs, obs_min_span)
         self.action_normalizer = MinMaxNormalizer.fit(actions)
         if self.offset_normalizer is not None:
             self.offset_normalizer = MinMaxNormalizer.fit(

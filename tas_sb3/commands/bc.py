@@ -61,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
     policy_kwargs.setdefault("obs_shape", tuple(demos.obs.shape[1:]))
     policy_kwargs.setdefault("action_dim", int(demos.actions.shape[1]))
     config = policy_cls.config_class.from_dict(policy_kwargs)
-    bc_cfg = BCConfig(**{**{k: v for k, v in overrides.items() if k in bc_fields},
+    bc_cfg = BCConfig(**{**task.bc_defaults,
+                         **{k: v for k, v in overrides.items() if k in bc_fields},
                          "steps": args.steps, "seed": args.seed})
     out = args.out or Path("runs/bc") / f"{args.env}-{args.arch}-s{args.seed}"
     policy = policy_cls(config, MinMaxNormalizer.fit(demos.obs),

@@ -1,4 +1,4 @@
-"""``tas-sb3 collect``: scripted demonstrations for a MuJoCo task, in the BC trainer's format.
+"""``tas-sb3 collect``: scripted demonstrations for a MuJoCo assembly task, in the BC trainer's format.
 
 Example::
 
@@ -15,13 +15,16 @@ import argparse
 import json
 from pathlib import Path
 
-COLLECTORS = ("peg-insertion", "peg-insertion-noisy")
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("collect", help="scripted demonstrations for a MuJoCo task",
                               description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--env", required=True, choices=COLLECTORS)
+    from tas_sb3.tasks import TASKS
+
+    collectors = [name for name in TASKS if name != "pusht-keypoints"]
+    p.add_argument("--env", required=True, choices=collectors,
+                   help="an assembly task (the -noisy variants show the demonstrator noise)")
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--seed", type=int, default=0, help="seed of the first attempt")
     p.add_argument("--out", type=Path, required=True, help=".npz file to write")
@@ -31,9 +34,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from tas_sb3.envs.insertion import collect_demos
+    from tas_sb3.envs.assembly import collect_demos
 
-    data = collect_demos(args.episodes, args.seed, noisy=args.env.endswith("-noisy"))
+    noisy = args.env.endswith("-noisy")
+    data = collect_demos(args.env.removesuffix("-noisy"), args.episodes, args.seed, noisy=noisy)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(args.out, **data)
     lengths = np.diff(np.concatenate([[0], data["episode_ends"]]))

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -66,17 +67,36 @@ def weak_policy_spec(policy_spec: str, policy: Any) -> str | None:
     return str(early) if Path(policy_spec).is_dir() and early.is_dir() else None
 
 
-def markdown_table(title: str, summaries: list[dict[str, Any]]) -> str:
-    """The paper's layout: one row per executor, SR with CI and MS, then smoothness."""
-    lines = [f"### {title}", "",
-             "| executor | SR | 95% CI | MS | speed | accel | length | episodes |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+def table_rows(summaries: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]:
+    """The paper's layout: one row per executor, SR with CI (and SR1, ... of a multi-stage
+    task), MS where the task has a coverage, then smoothness, length and episodes."""
+    def pct(s: dict[str, Any], key: str) -> str:
+        return f"{100 * s[key]:.1f}%"
+
+    def ci(s: dict[str, Any], key: str) -> str:
+        return f"[{100 * s[key + '_ci_low']:.1f}, {100 * s[key + '_ci_high']:.1f}]"
+
+    stages = sorted(int(k[2:]) for k in summaries[0] if k.startswith("sr") and k[2:].isdigit())
+    coverage = not all(math.isnan(s["mean_max_coverage"]) for s in summaries)
+    columns = ["executor", "SR", "95% CI", *(f"SR{j}" for j in stages[:-1])]
+    columns += ["MS"] * coverage + ["speed", "accel", "length", "episodes"]
+    rows = []
     for s in summaries:
-        lines.append(f"| {s['name']} | {100 * s['success_rate']:.1f}% | "
-                     f"[{100 * s['success_ci_low']:.1f}, {100 * s['success_ci_high']:.1f}] | "
-                     f"{s['mean_max_coverage']:.3f} | {s['mean_speed']:.2f} | "
-                     f"{s['mean_acceleration']:.2f} | {s['mean_length']:.1f} | "
-                     f"{s['n_episodes']} |")
+        row = [s["name"], pct(s, "success_rate"), ci(s, "success"),
+               *(f"{pct(s, f'sr{j}')} {ci(s, f'sr{j}')}" for j in stages[:-1])]
+        row += [f"{s['mean_max_coverage']:.3f}"] * coverage
+        row += [f"{s['mean_speed']:.3f}", f"{s['mean_acceleration']:.3f}",
+                f"{s['mean_length']:.1f}", str(s["n_episodes"])]
+        rows.append(row)
+    return columns, rows
+
+
+def markdown_table(title: str, summaries: list[dict[str, Any]]) -> str:
+    """:func:`table_rows` as a markdown table under ``title``."""
+    columns, rows = table_rows(summaries)
+    lines = [f"### {title}", "", "| " + " | ".join(columns) + " |",
+             "|---|" + "---:|" * (len(columns) - 1)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
     return "\n".join(lines) + "\n"
 
 
@@ -139,13 +159,11 @@ def run(args: argparse.Namespace) -> int:
     title = (f"{policy_spec} on {task.name}: {args.episodes} episodes, seeds "
              f"{args.seed}..{args.seed + args.episodes - 1}")
     table = Table(title=title)
-    for column in ("executor", "SR", "95% CI", "MS", "speed", "accel", "length"):
+    columns, rows = table_rows(summaries)
+    for column in columns:
         table.add_column(column, justify="left" if column == "executor" else "right")
-    for s in summaries:
-        table.add_row(s["name"], f"{100 * s['success_rate']:.1f}%",
-                      f"[{100 * s['success_ci_low']:.1f}, {100 * s['success_ci_high']:.1f}]",
-                      f"{s['mean_max_coverage']:.3f}", f"{s['mean_speed']:.2f}",
-                      f"{s['mean_acceleration']:.2f}", f"{s['mean_length']:.1f}")
+    for row in rows:
+        table.add_row(*row)
     console.print(table)
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)

@@ -34,9 +34,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--temperature", type=float, default=None, help="τ of TASPolicy")
     p.add_argument("--policy", default=None, help="selector policy (default TASPolicy)")
     p.add_argument("--frame-reference", type=int, nargs="*", default=None, metavar="I",
-                   help="obs entries candidates are offsets from (none given: absolute)")
-    p.add_argument("--frame-scale", type=float, default=None,
-                   help="candidate divisor in env action units")
+                   help="obs entries candidates are offsets from, one per action dimension "
+                        "(-1: none for that one; none given: absolute)")
+    p.add_argument("--frame-scale", type=float, nargs="+", default=None, metavar="S",
+                   help="candidate divisor in env action units (one, or one per dimension)")
     p.add_argument("--n-envs", type=int, default=None, help="parallel envs (default 64)")
     p.add_argument("--n-timesteps", type=int, default=None, help="env steps to train for")
     p.add_argument("--seed", type=int, default=None)
@@ -74,7 +75,9 @@ def run(args: argparse.Namespace) -> int:
     obs_type = None if args.obs_type.lower() == "none" else args.obs_type
     flags = {"base": args.base, "k": args.k, "coherence_coef": args.coherence_coef,
              "temperature": args.temperature, "policy": args.policy,
-             "frame_scale": args.frame_scale, "n_envs": args.n_envs,
+             "frame_scale": (None if args.frame_scale is None else args.frame_scale[0]
+                             if len(args.frame_scale) == 1 else tuple(args.frame_scale)),
+             "n_envs": args.n_envs,
              "n_timesteps": args.n_timesteps, "seed": args.seed, "eval_freq": args.eval_freq,
              "eval_episodes": args.eval_episodes,
              "final_eval_episodes": args.final_eval_episodes,

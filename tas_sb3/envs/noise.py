@@ -20,7 +20,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["PAPER_NOISE", "NoiseGroup", "ObservationNoise", "perturb_quaternion"]
+__all__ = ["PAPER_NOISE", "NoiseGroup", "ObservationNoise", "perturb_quaternion",
+           "quaternion_exp", "quaternion_multiply"]
 
 PAPER_NOISE: dict[str, tuple[float, float]] = {
     "part_position": (0.002, 0.002),
@@ -67,18 +68,33 @@ class NoiseGroup:
         return len(self._idx) if self.kind == "additive" else 3 * len(self._idx) // 4
 
 
+def quaternion_exp(rotvec: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``[..., 4]`` (w x y z) of rotation vectors ``[..., 3]``."""
+    r = np.asarray(rotvec, dtype=np.float64)
+    angle = np.sqrt(np.einsum("...i,...i->...", r, r))[..., None]
+    # sin(a/2)/a -> 1/2 as a -> 0
+    scale = np.where(angle > 1e-12, np.sin(angle / 2) / np.maximum(angle, 1e-12), 0.5)
+    return np.concatenate([np.cos(angle / 2), scale * r], axis=-1)
+
+
+def quaternion_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton products ``a ⊗ b`` of quaternions ``[..., 4]`` (w x y z)."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
+    out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
+    return out
+
+
 def perturb_quaternion(q: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
     """``q ⊗ exp(rotvec)`` for quaternions ``[..., 4]`` (w x y z) and rotation vectors
     ``[..., 3]``: ``q`` turned by ``|rotvec|`` radians about ``rotvec`` (in its own frame)."""
-    q = np.asarray(q, dtype=np.float64)
-    r = np.asarray(rotvec, dtype=np.float64)
-    angle = np.linalg.norm(r, axis=-1, keepdims=True)
-    axis = np.divide(r, angle, out=np.zeros_like(r), where=angle > 0)
-    dw, dv = np.cos(angle / 2), np.sin(angle / 2) * axis
-    w, v = q[..., :1], q[..., 1:]
-    out_w = w * dw - np.sum(v * dv, axis=-1, keepdims=True)
-    out_v = w * dv + dw * v + np.cross(v, dv)
-    return np.concatenate([out_w, out_v], axis=-1)
+    return quaternion_multiply(q, quaternion_exp(rotvec))
 
 
 class ObservationNoise(gym.ObservationWrapper):
@@ -104,6 +120,17 @@ class ObservationNoise(gym.ObservationWrapper):
         self.groups = dict(groups)
         self.rng = np.random.default_rng()
         self.bias: dict[str, np.ndarray] = {}
+        # All groups at once: additive entries (index, std) and quaternion blocks.
+        add = [g for g in self.groups.values() if g.kind == "additive"]
+        quat = [g for g in self.groups.values() if g.kind == "quaternion"]
+        self._add_idx = np.concatenate([g._idx for g in add] or [np.zeros(0, np.int64)])
+        self._add_std = np.concatenate([np.full(len(g._idx), g.observation_std) for g in add]
+                                       or [np.zeros(0)])
+        self._quat_idx = np.concatenate([g._idx for g in quat] or [np.zeros(0, np.int64)])
+        self._quat_std = np.concatenate([np.full(g.n_noise, g.observation_std) for g in quat]
+                                        or [np.zeros(0)])
+        self._order = [name for name, g in self.groups.items() if g.kind == "additive"] + \
+                      [name for name, g in self.groups.items() if g.kind == "quaternion"]
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
@@ -111,17 +138,20 @@ class ObservationNoise(gym.ObservationWrapper):
             self.rng = np.random.default_rng(seed)
         self.bias = {name: self.rng.normal(0.0, g.systematic_std, g.n_noise)
                      for name, g in self.groups.items()}
+        n_add = len(self._add_idx)
+        flat = np.concatenate([self.bias[name] for name in self._order] or [np.zeros(0)])
+        self._add_bias = flat[:n_add]
+        self._quat_bias = quaternion_exp(flat[n_add:].reshape(-1, 3))
         obs, info = self.env.reset(seed=seed, options=options)
         return self.observation(obs), {**info, "noise_bias": dict(self.bias)}
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
         out = np.array(observation, dtype=np.float64)
-        for name, g in self.groups.items():
-            step = self.rng.normal(0.0, g.observation_std, g.n_noise)
-            if g.kind == "additive":
-                out[g._idx] += self.bias[name] + step
-            else:
-                q = out[g._idx].reshape(-1, 4)
-                q = perturb_quaternion(q, self.bias[name].reshape(-1, 3))
-                out[g._idx] = perturb_quaternion(q, step.reshape(-1, 3)).reshape(-1)
+        n_add = len(self._add_idx)
+        step = self.rng.standard_normal(n_add + len(self._quat_std))
+        out[self._add_idx] += self._add_bias + self._add_std * step[:n_add]
+        if len(self._quat_idx):
+            q = quaternion_multiply(out[self._quat_idx].reshape(-1, 4), self._quat_bias)
+            noise = (self._quat_std * step[n_add:]).reshape(-1, 3)
+            out[self._quat_idx] = perturb_quaternion(q, noise).reshape(-1)
         return out.astype(self.observation_space.dtype)

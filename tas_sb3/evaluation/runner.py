@@ -6,9 +6,11 @@ too, but which sample lands in which episode then depends on the batching). The 
 list stepped in lockstep: each env takes the next unplayed episode when its own one ends.
 
 Metrics per episode (read from ``info``): success (``info["is_success"]`` at any step), maximum
-coverage (``info["coverage"]``, the reset info included), length, and the agent's mean speed and
+coverage (``info["coverage"]``, the reset info included), length, the agent's mean speed and
 acceleration in env units per control step (norms of the first and second differences of
-``info["agent_pos"]``). Missing keys give NaN.
+``info["agent_pos"]``), and for multi-stage tasks the subtasks completed
+(``info["subtasks_done"]`` of ``info["n_subtasks"]``: SR1, SR2, ... in the summary). Missing
+keys give NaN (or no subtasks).
 """
 
 from __future__ import annotations
@@ -58,6 +60,8 @@ class EpisodeRecord:
     trace: dict[str, list[float]] = field(default_factory=dict)
     """Per-step values: the executor's :meth:`~tas_sb3.executors.Executor.step_trace` keys and,
     when it has any, ``coverage`` after each step (in ``episodes.json`` only)."""
+    subtasks_done: int = 0
+    n_subtasks: int = 0
 
 
 @dataclass
@@ -89,18 +93,29 @@ class EvalResult:
             return float(np.nanmean(values)) if values and not np.all(np.isnan(values)) \
                 else math.nan
 
-        return {"name": self.name, "n_episodes": n, "n_successes": k,
-                "success_rate": k / n if n else math.nan, "success_ci_low": low,
-                "success_ci_high": high, "mean_max_coverage": mean("max_coverage"),
-                "mean_length": mean("length"), "mean_speed": mean("mean_speed"),
-                "mean_acceleration": mean("mean_acceleration"),
-                "base_seed": self.base_seed, "wall_time_s": round(self.wall_time_s, 1)}
+        out = {"name": self.name, "n_episodes": n, "n_successes": k,
+               "success_rate": k / n if n else math.nan, "success_ci_low": low,
+               "success_ci_high": high, "mean_max_coverage": mean("max_coverage"),
+               "mean_length": mean("length"), "mean_speed": mean("mean_speed"),
+               "mean_acceleration": mean("mean_acceleration"),
+               "base_seed": self.base_seed, "wall_time_s": round(self.wall_time_s, 1)}
+        # Multi-stage tasks: SRj = episodes that completed at least j subtasks, with its CI.
+        stages = max((e.n_subtasks for e in self.episodes), default=0)
+        if stages > 1:
+            for j in range(1, stages + 1):
+                kj = sum(e.subtasks_done >= j for e in self.episodes)
+                lo, hi = wilson_interval(kj, n)
+                out[f"sr{j}"], out[f"sr{j}_ci_low"], out[f"sr{j}_ci_high"] = kj / n, lo, hi
+        return out
 
     def save(self, folder: str | Path) -> Path:
         """``episodes.json`` (per-episode log), ``episodes.csv`` and ``summary.json``."""
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
-        rows = [{k: v for k, v in asdict(e).items() if k != "trace" or v}
+        # An empty trace, and subtask counts of a single-stage task, are left out.
+        skip = {"trace", "subtasks_done", "n_subtasks"}
+        rows = [{k: v for k, v in asdict(e).items()
+                 if k not in skip or (e.trace if k == "trace" else e.n_subtasks)}
                 for e in self.episodes]
         (folder / "episodes.json").write_text(json.dumps(rows, indent=1) + "\n")
         with (folder / "episodes.csv").open("w", newline="") as f:
@@ -123,6 +138,8 @@ class _EpisodeTracker:
         self.length = 0
         self.total_reward = 0.0
         self.trace: dict[str, list[float]] = {}
+        self.subtasks_done = int(info.get("subtasks_done", 0))
+        self.n_subtasks = int(info.get("n_subtasks", 0))
 
     def step(self, reward: float, info: dict[str, Any], trace: dict[str, float]) -> None:
         if trace:
@@ -133,6 +150,7 @@ class _EpisodeTracker:
         self.length += 1
         self.total_reward += float(reward)
         self.success = self.success or bool(info.get("is_success", False))
+        self.subtasks_done = max(self.subtasks_done, int(info.get("subtasks_done", 0)))
         if "coverage" in info:
             coverage = float(info["coverage"])
             self.max_coverage = coverage if math.isnan(self.max_coverage) \
@@ -149,7 +167,8 @@ class _EpisodeTracker:
         speed = float(np.linalg.norm(vel, axis=1).mean()) if len(vel) else math.nan
         accel = float(np.linalg.norm(acc, axis=1).mean()) if len(acc) else math.nan
         return EpisodeRecord(self.episode, self.seed, self.success, self.max_coverage,
-                             self.length, self.total_reward, speed, accel, self.trace)
+                             self.length, self.total_reward, speed, accel, self.trace,
+                             self.subtasks_done, self.n_subtasks)
 
 
 def evaluate(executor: Executor, make_env: Callable[[], gym.Env], n_episodes: int, *,

@@ -64,7 +64,8 @@ class CandidateFrame:
     ``DESIGN.md``, "What a quick prototype taught us"). Build one with :meth:`for_base`.
 
     :param reference_indices: positions in the flat ``"obs"`` vector of the reference ``r(s)``,
-        one per action dimension (e.g. the agent's x and y); None: no reference, only scaling
+        one per action dimension (e.g. the agent's x and y; −1: none for that dimension, such
+        as a gripper command); None: no reference, only scaling
     :param scale: divisor in the candidates' units, one value or one per action dimension
     :param reference_low: with ``reference_high``, bounds of the base's ``MinMaxNormalizer``
         that map the reference (env units) into the candidates' normalized units; None when the
@@ -179,11 +180,15 @@ class SelectorInputs(BaseFeaturesExtractor):
         self.register_buffer("scale", torch.as_tensor(np.broadcast_to(
             np.asarray(frame.scale, dtype=np.float32), (layout.action_dim,)).copy()))
         self.reference_indices = frame.reference_indices
-        if self.reference_indices is not None and (
-                len(self.reference_indices) != layout.action_dim
-                or not all(0 <= i < layout.obs_dim for i in self.reference_indices)):
+        if self.reference_indices is not None:
+            if len(self.reference_indices) != layout.action_dim or not all(
+                    -1 <= i < layout.obs_dim for i in self.reference_indices):
                 raise ValueError(f"reference_indices {self.reference_indices} must name "
-                                 f"{layout.action_dim} positions of the {layout.obs_dim}-D obs")
+                                 f"{layout.action_dim} positions of the {layout.obs_dim}-D obs "
+                                 "(or -1: no reference for that dimension)")
+            self._reference_at = [max(i, 0) for i in self.reference_indices]
+            self.register_buffer("reference_mask", torch.tensor(
+                [float(i >= 0) for i in self.reference_indices]))
         self.normalize_reference = frame.reference_low is not None
         if self.normalize_reference:
             low = np.asarray(frame.reference_low, dtype=np.float32)
@@ -204,12 +209,12 @@ class SelectorInputs(BaseFeaturesExtractor):
         mask = observations["mask"].float()
         cands = observations["candidates"].float()
         if self.reference_indices is not None:
-            ref = obs[:, list(self.reference_indices)]
+            ref = obs[:, self._reference_at]
             if self.normalize_reference:
                 # Same map as MinMaxNormalizer.normalize, so offsets are in candidate units.
                 gain = self.reference_gain
                 ref = ((ref - self.reference_low) * gain - 1.0) * (gain > 0)
-            cands = cands - ref.unsqueeze(1)
+            cands = cands - (ref * self.reference_mask).unsqueeze(1)
         cands = cands / self.scale * mask.unsqueeze(-1)
         if self.normalize_obs:
             obs = ((obs - self.obs_low) * self.obs_gain - 1.0) * (self.obs_gain > 0)

@@ -108,6 +108,15 @@ PRESETS: dict[str, dict[str, Any]] = {
         "warm_start_steps": 20_000,
     },
 }
+# MuJoCo assemblies: candidates [x, y, z, grip] as offsets from the end effector (the obs's
+# entries −7…−5) in units of one step's largest move (2 cm); the gripper command as it is.
+for _name, _obs_dim in (("PegInsertion", 17), ("PegAndCap", 24), ("TwoPegs", 27)):
+    for _variant in ("", "Noisy"):
+        PRESETS[f"tas_sb3/{_name}{_variant}-v0:None"] = {
+            "frame_reference": (_obs_dim - 7, _obs_dim - 6, _obs_dim - 5, -1),
+            "frame_scale": (0.02, 0.02, 0.02, 1.0),
+            "warm_start_steps": 20_000,
+        }
 """Per-task defaults (``"<env id>:<obs type>"``), as rl-zoo keeps per-env hyperparameters."""
 
 
@@ -131,8 +140,9 @@ class TASTrainConfig:
     """τ of the cosine selector (``TASPolicy`` only)."""
     frame_reference: tuple[int, ...] | None = None
     """Entries of the observation that candidates are offsets from (None: absolute)."""
-    frame_scale: float = 1.0
-    """Divisor of the candidates (after the offset), in env action units."""
+    frame_scale: float | tuple[float, ...] = 1.0
+    """Divisor of the candidates (after the offset), in env action units (one, or one per
+    action dimension)."""
     normalize_obs: bool = True
     """Map the obs to [-1, 1] with the base's obs bounds for the selector (pixels saturate tanh)."""
     prev_index: bool = True
@@ -202,6 +212,8 @@ class TASTrainConfig:
     def __post_init__(self) -> None:
         if self.frame_reference is not None:
             self.frame_reference = tuple(int(i) for i in self.frame_reference)
+        if isinstance(self.frame_scale, (list, tuple)):       # JSON gives a list
+            self.frame_scale = tuple(float(x) for x in self.frame_scale)
         if self.residual not in RESIDUAL_METHODS:
             raise ValueError(f"residual must be one of {sorted(RESIDUAL_METHODS)}, "
                              f"got {self.residual!r}")
