@@ -35,8 +35,23 @@ PAPER: dict[str, dict[str, tuple[float, float | None]]] = {
                      "TAS": (78.1, 0.829)},
     "pusht/DP": {"Vanilla-O": (72.6, 0.938), "Vanilla-C": (64.9, 0.884), "EMA": (74.1, 0.919),
                  "BID-O": (73.3, 0.934), "BID-C": (65.8, 0.877), "TAS": (96.0, 0.980)},
-    # Tables III-IV (FurnitureBench one_leg, MLP base): our peg insertion is its analogue.
-    "mujoco/MLP": {"Vanilla-O": (50.0, None), "Vanilla-O (noisy)": (23.0, None)},
+    # Tables III-IV (FurnitureBench, MLP base) on our MuJoCo analogues: (SR, None) for one
+    # stage, (SR2, SR1) for two (One Leg -> peg-insertion, Lamp -> peg-and-cap, Round Table ->
+    # two-pegs; the paper has noisy variants of One Leg and Lamp only).
+    "mujoco/peg-insertion, MLP": {"Vanilla-O": (50.2, None), "Vanilla-C": (0.0, None),
+                                  "EMA": (43.6, None), "TAS": (74.4, None),
+                                  "FineTune": (83.7, None)},
+    "mujoco/peg-insertion-noisy, MLP": {"Vanilla-O": (22.8, None), "Vanilla-C": (0.0, None),
+                                        "EMA": (22.7, None), "TAS": (68.4, None),
+                                        "FineTune": (37.5, None)},
+    "mujoco/peg-and-cap, MLP": {"Vanilla-O": (8.2, 19.6), "Vanilla-C": (0.0, 0.0),
+                                "EMA": (5.0, 10.5), "TAS": (55.2, 67.8),
+                                "FineTune": (44.7, 60.8)},
+    "mujoco/peg-and-cap-noisy, MLP": {"Vanilla-O": (5.0, 18.2), "Vanilla-C": (0.0, 0.0),
+                                      "EMA": (4.8, 10.7), "TAS": (51.2, 61.7),
+                                      "FineTune": (6.8, 20.0)},
+    "mujoco/two-pegs, MLP": {"Vanilla-O": (3.8, 74.6), "Vanilla-C": (0.0, 0.0),
+                             "EMA": (0.7, 74.2), "TAS": (77.1, 96.6), "FineTune": (7.5, 77.4)},
     # Table V (selector architectures, PushT + MLP).
     "selector/MLP": {"space-aware (TASPolicy)": (88.2, 0.9205),
                      "implicit MLP": (76.9, 0.8631), "explicit MLP": (58.5, 0.7772)},
@@ -128,7 +143,9 @@ def _num(x: float, digits: int = 2) -> str:
     return f"{x:.3g}" if 0 < abs(x) < 0.1 else f"{x:.{digits}f}"
 
 
-def _cell_line(cell: dict[str, Any], paper: tuple[float, float | None] | None) -> str:
+def _cell_line(cell: dict[str, Any], paper: tuple[float, float | None] | None,
+               stages: bool) -> str:
+    """One table row; ``stages``: the second metric is SR1 (a two-stage task), not MS."""
     s = cell["summary"]
     seeds = (f"{s['base_seed']}..{s['base_seed'] + s['n_episodes'] - 1}"
              if s.get("base_seed") is not None else "?")
@@ -136,17 +153,25 @@ def _cell_line(cell: dict[str, Any], paper: tuple[float, float | None] | None) -
     steps = f"{train['env_steps']:,}" if train else "—"
     wall = f"{train['wall_time_s'] / 60:.0f} min" if train else "—"
     paper_sr = f"{paper[0]:.1f}%" if paper else "—"
-    paper_ms = f"{paper[1]:.3f}" if paper and paper[1] is not None else "—"
+    if stages:
+        second = _pct(s["sr1"]) if "sr1" in s else "—"
+        paper_second = f"{paper[1]:.1f}%" if paper and paper[1] is not None else "—"
+    else:
+        second = _num(s["mean_max_coverage"], 3)
+        paper_second = f"{paper[1]:.3f}" if paper and paper[1] is not None else "—"
     return (f"| {cell['row']} | {_pct(s['success_rate'])} | [{_pct(s['success_ci_low'])}, "
-            f"{_pct(s['success_ci_high'])}] | {_num(s['mean_max_coverage'], 3)} | "
+            f"{_pct(s['success_ci_high'])}] | {second} | "
             f"{_num(s['mean_speed'])} | {_num(s['mean_acceleration'])} | {s['n_episodes']} | "
-            f"{seeds} | {steps} | {wall} | {paper_sr} | {paper_ms} |")
+            f"{seeds} | {steps} | {wall} | {paper_sr} | {paper_second} |")
 
 
 def _table(title: str, cells: Sequence[dict[str, Any]], paper: dict[str, Any]) -> list[str]:
+    stages = any("sr1" in c["summary"] for c in cells)
+    second = "SR1" if stages else "MS"
+    sr = "SR (= SR2)" if stages else "SR"
     lines = [f"### {title}", "",
-             "| method | SR | 95% CI | MS | speed | accel | episodes | seeds | env steps (RL) "
-             "| RL wall time | paper SR | paper MS |",
+             f"| method | {sr} | 95% CI | {second} | speed | accel | episodes | seeds "
+             f"| env steps (RL) | RL wall time | paper SR | paper {second} |",
              "|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|"]
     order = {name: i for i, name in enumerate(ROW_ORDER)}
 
@@ -156,7 +181,7 @@ def _table(title: str, cells: Sequence[dict[str, Any]], paper: dict[str, Any]) -
                 order.get(cell["row"], len(order)), "")
 
     for cell in sorted(cells, key=rank):
-        lines.append(_cell_line(cell, paper.get(cell["row"])))
+        lines.append(_cell_line(cell, paper.get(cell["row"]), stages))
     lines.append("")
     for c in cells:
         if c.get("note"):
@@ -194,6 +219,19 @@ def _plot_curves(groups: dict[str, list[dict[str, Any]]], path: Path, title: str
     plt.close(fig)
 
 
+def _analogue(col: str) -> str:
+    """The FurnitureBench task a MuJoCo column ("peg-and-cap-noisy, MLP") stands for."""
+    task = col.split(",")[0]
+    names = {"peg-insertion": "One Leg", "peg-and-cap": "Lamp", "two-pegs": "Round Table"}
+    name = names.get(task.removesuffix("-noisy"), task)
+    return f"{name} Noise" if task.endswith("-noisy") else name
+
+
+def _slug(text: str) -> str:
+    """``"PushT, MLP"`` -> ``"pusht-mlp"`` (figure file names)."""
+    return "-".join("".join(ch if ch.isalnum() else " " for ch in text.lower()).split())
+
+
 def render(snapshot: Path, out: Path, figures: Path, intro: str = "") -> str:
     """``out`` (markdown) and the figures from the snapshot; returns the markdown."""
     cells = json.loads(snapshot.read_text())
@@ -209,9 +247,8 @@ def render(snapshot: Path, out: Path, figures: Path, intro: str = "") -> str:
               "selector": "Selector architectures, PushT + {col} — paper Table V",
               "coherence": "Coherence penalty λ, PushT + {col} — paper Table VI (on One Leg)",
               "sync": "Synchronous candidates vs TAS, PushT + {col} — paper Fig. 5",
-              "residual": "Residual RL, PushT + {col} — paper Fig. 7",
-              "mujoco": "MuJoCo peg insertion (one_leg analogue), base {col} — paper Tables "
-                        "III–IV (one_leg)"}
+              "residual": "Residual RL, {col} — paper Fig. 7",
+              "mujoco": "MuJoCo {col} ({analogue} analogue) — paper Tables III–IV"}
     def order(key: str) -> tuple[int, int, str]:
         table, col = key.split("/", 1)
         return (list(titles).index(table) if table in titles else len(titles),
@@ -219,11 +256,11 @@ def render(snapshot: Path, out: Path, figures: Path, intro: str = "") -> str:
 
     for key in sorted(tables, key=order):
         table, col = key.split("/", 1)
-        title = titles.get(table, "{col}").format(col=col)
+        title = titles.get(table, "{col}").format(col=col, analogue=_analogue(col))
         lines += _table(title, tables[key], PAPER.get(key, {}))
         if table == "residual":
             curves = {c["row"]: c["training"]["curve"] for c in tables[key] if c.get("training")}
-            name = f"residual-{col.lower()}-curves.png"
+            name = f"residual-{_slug(col)}-curves.png"
             _plot_curves(curves, figures / name, title.split(" — ")[0])
             lines += [f"![{title}](figures/{name})", ""]
     tas = {col: c["training"]["curve"] for key, group in tables.items()

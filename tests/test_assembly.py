@@ -167,7 +167,7 @@ def test_bad_task_names_say_what_exists():
 
 def test_grasp_holds_the_peg_in_the_fingers():
     env = AssemblyEnv("peg-insertion")
-    obs, _ = env.reset(seed=0)
+    env.reset(seed=0)
     peg = env.pos("peg")
     grasp = [peg[0], peg[1], peg[2] + PEG_HALF[2] + 0.015]
     for t in range(30):

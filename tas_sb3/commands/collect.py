@@ -1,4 +1,4 @@
-"""``tas-sb3 collect``: scripted demonstrations for a MuJoCo assembly task, in the BC trainer's format.
+"""``tas-sb3 collect``: scripted demonstrations for a MuJoCo assembly task (BC trainer format).
 
 Example::
 
@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:

@@ -139,7 +139,7 @@ def hole_geoms(prefix: str, inner: float, thick: float, z0: float, height: float
     (``opening`` ``"up"``: the top, ``"down"``: the bottom)."""
     c, up = CHAMFER, opening == "up"
     sz = 1.0 if up else -1.0
-    mouth = z0 + height if up else z0                 # the chamfered face
+    mouth, far = (z0 + height, z0) if up else (z0, z0 + height)   # chamfered and plain ends
     inner_z = mouth - sz * c                          # where the chamfer meets the hole
     span = inner + thick
     geoms = []
@@ -148,9 +148,8 @@ def hole_geoms(prefix: str, inner: float, thick: float, z0: float, height: float
         t = np.cross([0, 0, 1.0], d)                  # along the wall
         along = np.abs(t)
         # Full-thickness wall outside the chamfer band, recessed wall inside it.
-        lo, hi = sorted((z0 + height if not up else z0, inner_z))
-        for j, (zlo, zhi, x0) in enumerate(((lo, hi, inner),
-                                            (*sorted((inner_z, mouth)), inner + c))):
+        for j, ((zlo, zhi), x0) in enumerate(((sorted((far, inner_z)), inner),
+                                              (sorted((inner_z, mouth)), inner + c))):
             centre = d * (x0 + span) / 2 + np.array([0, 0, (zlo + zhi) / 2])
             half = np.abs(d) * (span - x0) / 2 + along * span + np.array([0, 0, (zhi - zlo) / 2])
             geoms.append(_box(f"{prefix}_wall{i}{j}", centre, half, rgba=rgba, extra=extra))
@@ -168,7 +167,7 @@ def hole_geoms(prefix: str, inner: float, thick: float, z0: float, height: float
 
 
 def _part_xml(part: Part) -> str:
-    hx, hy, hz = part.half
+    hx, _, hz = part.half
     if part.hole is None:
         geoms = [_box(part.name, np.zeros(3), np.array(part.half), rgba="0.8 0.6 0.3 1",
                       extra=f'mass="{part.mass}" condim="6" friction="1.2 0.05 0.005"')]
