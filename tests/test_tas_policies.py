@@ -6,6 +6,7 @@ import torch
 from gymnasium import spaces
 from sb3_contrib import MaskablePPO
 from stable_baselines3 import A2C, PPO
+from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import tas_sb3  # noqa: F401  (policy aliases)
@@ -90,6 +91,26 @@ def test_save_load_round_trip(tmp_path):
         torch.testing.assert_close(model.policy.get_distribution(obs_t).distribution.probs,
                                    loaded.policy.get_distribution(obs_t).distribution.probs)
         obs, *_ = venv.step(model.predict(obs)[0])
+
+
+@pytest.mark.parametrize("policy", ["TASPolicy", "ImplicitMLPSelectorPolicy",
+                                    "ExplicitMLPSelectorPolicy"])
+def test_fast_predict_gives_what_sb3s_predict_gives(policy):
+    venv = make_venv(3)
+    model = PPO(policy, venv, n_steps=8, batch_size=8, seed=0)
+    model.learn(24)                                      # leaves training mode on
+    obs = venv.reset()
+    for t in range(6):
+        for deterministic in (True, False):
+            torch.manual_seed(t)
+            fast, _ = model.policy.predict(obs, deterministic=deterministic)
+            torch.manual_seed(t)
+            generic, _ = ActorCriticPolicy.predict(model.policy, obs, deterministic=deterministic)
+            np.testing.assert_array_equal(fast, generic)
+            one = {key: value[1] for key, value in obs.items()}
+            single, _ = model.policy.predict(one, deterministic=True)
+            assert single.shape == () and single == model.policy.predict(obs, deterministic=True)[0][1]
+        obs, *_ = venv.step(fast)
 
 
 def test_maskable_ppo_with_selector_and_stock_policies():

@@ -29,6 +29,7 @@ from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
 from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.distributions import CategoricalDistribution, Distribution
 from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
@@ -396,6 +397,33 @@ class _SelectorHooks:
     def selector_logits(self, obs: PyTorchObs) -> torch.Tensor:
         """Masked candidate logits ``[B, k]``."""
         return self._distribution(self._features(obs)[0]).distribution.logits
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = False, **kwargs: Any) -> tuple[np.ndarray, Any]:
+        """SB3's ``predict`` with the same results, minus its generic per-call preprocessing
+        (every TAS input is a float ``Box``): the selector then costs about its networks alone
+        at rollout time. Action masks, or observations SB3 would rescale (images), take SB3's
+        own path."""
+        space = self.observation_space
+        if kwargs.get("action_masks") is not None or not isinstance(observation, dict) or any(
+                is_image_space(sub) for sub in space.spaces.values()):  # type: ignore[attr-defined]
+            return super().predict(observation, state, episode_start,  # type: ignore[misc]
+                                   deterministic, **kwargs)
+        single = np.ndim(observation["mask"]) == 1
+        if self.training:  # type: ignore[attr-defined]
+            self.set_training_mode(False)  # type: ignore[attr-defined]
+        with torch.inference_mode():
+            obs = {key: torch.as_tensor(np.asarray(value), dtype=torch.float32)
+                   for key, value in observation.items()}
+            if single:
+                obs = {key: value.unsqueeze(0) for key, value in obs.items()}
+            logits = self.selector_logits(obs)
+            if deterministic:
+                actions = logits.argmax(dim=-1)
+            else:
+                actions = Categorical(logits=logits, validate_args=False).sample()
+        out = actions.numpy()
+        return (out.squeeze(axis=0) if single else out), state
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()  # type: ignore[misc]
