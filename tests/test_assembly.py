@@ -195,3 +195,21 @@ def test_collected_demos_train_a_base(tmp_path):
                 if json.loads(p.read_text()).get("arch") == "mlp"]
     policy = load_chunking_policy(exported[0].parent)
     assert policy.config.obs_shape == (SPECS["two-pegs"].obs_dim,) and policy.action_dim == 4
+
+
+def test_rgb_array_frames_show_the_scene():
+    # A subprocess: MUJOCO_GL must be set before MuJoCo picks its GL backend.
+    import os
+    import subprocess
+    import sys
+
+    code = ("import numpy as np; from tas_sb3.envs.assembly import AssemblyEnv; "
+            "e = AssemblyEnv('two-pegs', render_mode='rgb_array'); e.reset(seed=0); "
+            "a = e.render(); e.step(np.array([0.1, 0.1, 0.1, 1.0])); b = e.render(); "
+            "print(a.shape, a.dtype, int(np.abs(a.astype(int) - b).sum() > 0))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env={**os.environ, "MUJOCO_GL": "egl"}, timeout=120)
+    if out.returncode != 0 and ("EGL" in out.stderr or "GL" in out.stderr):
+        pytest.skip(f"no headless GL here: {out.stderr.strip().splitlines()[-1]}")
+    assert out.stdout.split() == ["(240,", "320,", "3)", "uint8", "1"], out.stderr
+    assert AssemblyEnv("two-pegs").render() is None                 # no render_mode

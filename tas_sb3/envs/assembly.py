@@ -194,7 +194,9 @@ _XML = """
     <geom friction="1.0 0.02 0.002" solref="0.004 1" solimp="0.95 0.99 0.001"/>
   </default>
   <worldbody>
-    <geom name="table" type="plane" size="0.6 0.6 0.01" pos="0 0 0"/>
+    <light pos="0 -0.3 1.0" dir="0 0.3 -1" directional="true"/>
+    <camera name="front" pos="0.02 -0.55 0.42" xyaxes="1 0 0 0 0.6 0.8"/>
+    <geom name="table" type="plane" size="0.6 0.6 0.01" pos="0 0 0" rgba="0.85 0.85 0.8 1"/>
     {sockets}
     {parts}
     <body name="target" mocap="true" pos="0 0 0.2"/>
@@ -244,12 +246,16 @@ class AssemblyEnv(gym.Env[np.ndarray, np.ndarray]):
     :param substeps: physics steps per 0.1 s control step (10 Hz)
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, task: AssemblySpec | str = PEG_INSERTION, max_step: float = 0.02,
-                 substeps: int = 25) -> None:
+                 substeps: int = 25, render_mode: str | None = None, width: int = 320,
+                 height: int = 240) -> None:
         spec = get_spec(task)
         self.task = spec
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode, self._size, self._renderer = render_mode, (height, width), None
         self.model = build_model(spec, substeps)
         self.data = mujoco.MjData(self.model)
         self.max_step, self.substeps = max_step, substeps
@@ -390,6 +396,24 @@ class AssemblyEnv(gym.Env[np.ndarray, np.ndarray]):
             reward += 1.0
         info = self._info()
         return self._obs(), reward, info["is_success"], False, info
+
+
+    def render(self) -> np.ndarray | None:
+        """An RGB frame ``[height, width, 3]`` from the front camera (``render_mode=
+        "rgb_array"``; set ``MUJOCO_GL=egl`` for headless rendering). Shadows are off: on the
+        CPU renderer they cost ~30× more than the rest of the frame."""
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, *self._size)
+            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        self._renderer.update_scene(self.data, camera="front")
+        return self._renderer.render()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
 
 
 # --- the scripted demonstrator ---------------------------------------------------------------
