@@ -28,13 +28,13 @@ def test_console_script_runs():
 def test_eval_prints_one_table_for_all_baselines_and_tas(tmp_path, capsys):
     out = tmp_path / "ev"
     assert main(["eval", "--selector", "pusht-keypoints-mlp-tas", "--executors", "open-loop",
-                 "closed-loop", "ema", "tas", "--episodes", "2", "--n-envs", "2",
+                 "closed-loop", "ema", "tas", "tas-sample", "--episodes", "2", "--n-envs", "2",
                  "--out", str(out)]) == 0
     rows = json.loads((out / "summary.json").read_text())
-    assert [r["name"] for r in rows] == ["open-loop", "closed-loop", "ema", "tas"]
+    assert [r["name"] for r in rows] == ["open-loop", "closed-loop", "ema", "tas", "tas-sample"]
     assert all(r["n_episodes"] == 2 for r in rows)
     md = (out / "summary.md").read_text()
-    assert "pusht-keypoints-mlp on pusht-keypoints" in md and md.count("\n| ") == 5
+    assert "pusht-keypoints-mlp on pusht-keypoints" in md and md.count("\n| ") == 6
     assert (out / "tas" / "episodes.json").is_file()
     assert "Vanilla" not in capsys.readouterr().err
 
@@ -53,9 +53,9 @@ def test_eval_bid_uses_the_recorded_weak_checkpoint_and_refuses_the_mlp(tmp_path
 
 def test_analyze_writes_the_selection_statistics_of_the_successes(tmp_path, capsys):
     out = tmp_path / "an"
-    # Seeds 300003 and 300004 are successes of the shipped selector (deterministic).
+    # Seeds 300004 and 300005 are successes of the shipped selector (deterministic).
     assert main(["analyze", "pusht-keypoints-mlp-tas", "--episodes", "2", "--n-envs", "2",
-                 "--seed", "300003", "--out", str(out)]) == 0
+                 "--seed", "300004", "--out", str(out)]) == 0
     episodes = json.loads((out / "episodes" / "episodes.json").read_text())
     assert all(e["success"] for e in episodes)
     assert len(episodes[0]["trace"]["tas_index"]) == episodes[0]["length"]

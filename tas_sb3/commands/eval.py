@@ -9,7 +9,8 @@ Example::
 Executors: ``open-loop`` (Vanilla-O, ``--n-action-steps`` per chunk), ``closed-loop``
 (Vanilla-C), ``ema`` (ACT's temporal ensemble), ``bid-o`` / ``bid-c`` (Bidirectional
 Decoding; the weak policy defaults to the checkpoint's recorded early one), ``tas`` (a trained
-selector, ``--selector``: shipped name or ``tas-sb3 train`` run folder). Every executor plays
+selector's argmax, ``--selector``: shipped name or ``tas-sb3 train`` run folder) and
+``tas-sample`` (the same selector sampling its choice, as during training). Every executor plays
 the same episodes (seeds ``--seed`` …) through the one evaluation runner.
 
 Prints the paper's layout (SR with its 95% Wilson interval, MS = mean max coverage, speed,
@@ -28,7 +29,7 @@ from typing import Any
 
 from tas_sb3.commands import command_line
 
-EXECUTOR_NAMES = ("open-loop", "closed-loop", "ema", "bid-o", "bid-c", "tas")
+EXECUTOR_NAMES = ("open-loop", "closed-loop", "ema", "bid-o", "bid-c", "tas", "tas-sample")
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -48,7 +49,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--ema-m", type=float, default=0.01, help="EMA: ensemble coefficient m")
     p.add_argument("--ema-replan-every", type=int, default=1,
                    help="EMA: steps between predictions (1: every step, as ACT)")
-    p.add_argument("--selector", default=None, help="tas: shipped selector or run folder")
+    p.add_argument("--selector", default=None,
+                   help="tas, tas-sample: shipped selector or run folder")
     p.add_argument("--episodes", type=int, default=500)
     p.add_argument("--n-envs", type=int, default=50, help="envs stepped together")
     p.add_argument("--seed", type=int, default=100_000, help="seed of episode 0")
@@ -112,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     agent = None
-    if "tas" in args.executors:
+    if {"tas", "tas-sample"} & set(args.executors):
         if args.selector is None:
             raise SystemExit("the tas executor needs --selector (shipped name or run folder)")
         from tas_sb3.tas.agent import load_selector
@@ -140,8 +142,9 @@ def run(args: argparse.Namespace) -> int:
     console = Console()
     summaries = []
     for name in args.executors:
-        if name == "tas":
-            executor = agent.executor()
+        if name in ("tas", "tas-sample"):
+            # tas: the selector's argmax; tas-sample: a draw from its categorical (as in PPO)
+            executor = agent.executor(deterministic=name == "tas")
         else:
             try:
                 executor = make_executor(name, policy, n_action_steps=args.n_action_steps,

@@ -188,8 +188,9 @@ class SelectorInputs(BaseFeaturesExtractor):
                                  f"{layout.action_dim} positions of the {layout.obs_dim}-D obs "
                                  "(or -1: no reference for that dimension)")
             self._reference_at = [max(i, 0) for i in self.reference_indices]
+            # Rebuilt from the frame at construction, so not saved (older models load as is).
             self.register_buffer("reference_mask", torch.tensor(
-                [float(i >= 0) for i in self.reference_indices]))
+                [float(i >= 0) for i in self.reference_indices]), persistent=False)
         self.normalize_reference = frame.reference_low is not None
         if self.normalize_reference:
             low = np.asarray(frame.reference_low, dtype=np.float32)
