@@ -150,6 +150,19 @@ def test_candidate_frame_leaves_a_dimension_without_reference_as_it_is():
     np.testing.assert_allclose(inputs(obs)[0].numpy(), [9, 7.5, 1, 1, 1])
 
 
+def test_reference_mask_is_rebuilt_not_saved_and_old_saves_load():
+    base = StepStampChunkPolicy(action_normalizer=MinMaxNormalizer(np.zeros(2), np.full(2, 10.)))
+    frame = CandidateFrame.for_base(base, reference_indices=(1, -1), scale=1.0)
+    space = spaces.Dict({"obs": spaces.Box(-1, 1, (2,)), "candidates": spaces.Box(-1, 1, (1, 2)),
+                         "mask": spaces.Box(0, 1, (1,))})
+    inputs = SelectorInputs(space, frame)
+    saved = inputs.state_dict()
+    assert "reference_mask" not in saved
+    # A state dict from a version that saved it loads strictly, keeping the frame's own mask.
+    inputs.load_state_dict({**saved, "reference_mask": torch.zeros(2)})
+    assert inputs.reference_mask.tolist() == [1.0, 0.0]
+
+
 def test_same_flag_follows_the_previous_index():
     venv = make_venv(1)
     model = PPO("TASPolicy", venv, n_steps=8, batch_size=8, seed=0)

@@ -206,6 +206,12 @@ class SelectorInputs(BaseFeaturesExtractor):
             self.register_buffer("obs_gain", torch.as_tensor(
                 _gain(np.asarray(frame.obs_high, dtype=np.float32) - low)))
 
+    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str,
+                              *args: Any, **kwargs: Any) -> None:
+        # Some runs saved the reference mask; it is rebuilt from the frame, so ignore it.
+        state_dict.pop(prefix + "reference_mask", None)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
         obs = observations["obs"].flatten(1).float()
         mask = observations["mask"].float()
