@@ -60,6 +60,8 @@ PAPER: dict[str, dict[str, tuple[float, float | None]]] = {
 
 ROW_ORDER = ("Vanilla-O", "Vanilla-C", "EMA", "BID-O", "BID-C", "FineTune", "TAS")
 COL_ORDER = ("MLP", "CVAE", "VQ-BeT", "DP")
+MUJOCO_ORDER = ("peg-insertion", "peg-insertion-noisy", "peg-and-cap", "peg-and-cap-noisy",
+                "two-pegs", "two-pegs-noisy")
 
 
 def _read_csv(path: Path) -> list[dict[str, str]]:
@@ -251,8 +253,9 @@ def render(snapshot: Path, out: Path, figures: Path, intro: str = "") -> str:
               "mujoco": "MuJoCo {col} ({analogue} analogue) — paper Tables III–IV"}
     def order(key: str) -> tuple[int, int, str]:
         table, col = key.split("/", 1)
+        cols = [*COL_ORDER, *(f"{task}, MLP" for task in MUJOCO_ORDER)]
         return (list(titles).index(table) if table in titles else len(titles),
-                COL_ORDER.index(col) if col in COL_ORDER else len(COL_ORDER), key)
+                cols.index(col) if col in cols else len(cols), key)
 
     for key in sorted(tables, key=order):
         table, col = key.split("/", 1)
