@@ -213,3 +213,16 @@ def test_rgb_array_frames_show_the_scene():
         pytest.skip(f"no headless GL here: {out.stderr.strip().splitlines()[-1]}")
     assert out.stdout.split() == ["(240,", "320,", "3)", "uint8", "1"], out.stderr
     assert AssemblyEnv("two-pegs").render() is None                 # no render_mode
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_shipped_bases_fit_their_tasks(task):
+    policy = load_chunking_policy(f"{task}-mlp")
+    assert policy.config.obs_shape == (SPECS[task].obs_dim,) and policy.action_dim == 4
+    assert policy.metadata["task"] == task
+    obs, _ = AssemblyEnv(task).reset(seed=0)
+    chunk = policy.predict_chunk(np.stack([obs, obs])[None])
+    assert chunk.shape == (1, policy.horizon, 4) and np.all(np.isfinite(chunk))
+    # Its first targets lead the hand toward the first part to grasp.
+    part = obs[:3]
+    assert np.linalg.norm(chunk[0, 8, :2] - part[:2]) < np.linalg.norm(obs[-7:-5] - part[:2])
