@@ -34,6 +34,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3 import PPO
+from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 import tas_sb3
@@ -123,6 +124,13 @@ def rollout_overhead(base, config: TASTrainConfig, n: int, steps: int) -> None:
           f"selector's forward pass, same trajectories {n / t_same:,.0f} steps/s -> "
           f"{t_same / t_closed:.2f}x (goal <= 1.15x); executing the selector's choices "
           f"{n / t_chosen:,.0f} steps/s -> {t_chosen / t_closed:.2f}x")
+    # The selector's share: its predict (the lean path) against SB3's generic predict.
+    obs = tas_venv.reset()
+    t_lean, t_generic = seconds_per_step(
+        lambda: model.policy.predict(obs, deterministic=False),
+        lambda: ActorCriticPolicy.predict(model.policy, obs, deterministic=False), n=steps)
+    print(f"   selector predict at {n} envs: {1e3 * t_lean:.2f} ms (SB3's generic predict "
+          f"{1e3 * t_generic:.2f} ms) of a closed-loop step's {1e3 * t_closed:.2f} ms")
 
 
 def batching_gain(base, config: TASTrainConfig, n: int, steps: int) -> None:
