@@ -189,3 +189,13 @@ def test_synchronous_ablation_trains_and_evaluates_through_the_same_trainer(tmp_
     assert config["synchronous"] is True
     final = json.loads((tmp_path / "sync" / "final_eval.json").read_text())
     assert final["tas"]["n_episodes"] == 4
+
+
+def test_mujoco_presets_pick_the_tasks_base_and_an_end_effector_frame():
+    config = TASTrainConfig.for_env("tas_sb3/PegAndCapNoisy-v0", None)
+    assert config.base == "peg-and-cap-mlp"
+    # Candidates [x, y, z, grip]: offsets from the end effector (obs -7..-5), grip as it is.
+    assert config.frame_reference == (17, 18, 19, -1)
+    assert config.frame_scale == (0.02, 0.02, 0.02, 1.0)
+    assert TASTrainConfig.for_env("tas_sb3/PegAndCapNoisy-v0", None,
+                                  base="mine").base == "mine"

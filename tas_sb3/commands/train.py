@@ -8,6 +8,7 @@ Example::
     tas-sb3 train ... --hyperparams n_epochs:10 gamma:0.995      # PPO overrides (JSON values)
     tas-sb3 train --name pusht-long --n-timesteps 20000000 --resume   # continue a run
     tas-sb3 train --residual joint --init-selector runs/tas/pusht-long  # TAS + residual
+    tas-sb3 train --env tas_sb3/PegInsertionNoisy-v0 --n-timesteps 2000000  # MuJoCo, its base
 
 Ends with a table of the base run open-loop (Vanilla-O) vs TAS, on the same evaluation
 episodes; everything lands in ``<log-folder>/<name>/`` (see ``tas_sb3.tas.train``).
@@ -25,10 +26,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("train", help="train a TAS selector with PPO",
                               description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--env", default="tas_sb3/PushT-v0", help="gymnasium env id")
-    p.add_argument("--obs-type", default="keypoints",
-                   help="env obs_type keyword ('none': the env takes none)")
-    p.add_argument("--base", default="pusht-keypoints-mlp",
-                   help="shipped base name, checkpoint folder, or module:callable")
+    p.add_argument("--obs-type", default=None,
+                   help="env obs_type keyword ('none': the env takes none; default: keypoints "
+                        "for tas_sb3/PushT-v0, none otherwise)")
+    p.add_argument("--base", default=None,
+                   help="shipped base name, checkpoint folder, or module:callable (default: "
+                        "the env's shipped MLP, e.g. pusht-keypoints-mlp)")
     p.add_argument("--k", type=int, default=None, help="candidates per step (default 8)")
     p.add_argument("--coherence-coef", type=float, default=None, help="λ (default 0)")
     p.add_argument("--temperature", type=float, default=None, help="τ of TASPolicy")
@@ -72,7 +75,10 @@ def run(args: argparse.Namespace) -> int:
 
     from tas_sb3.tas.train import TASTrainConfig, train
 
-    obs_type = None if args.obs_type.lower() == "none" else args.obs_type
+    if args.obs_type is None:
+        obs_type = "keypoints" if args.env == "tas_sb3/PushT-v0" else None
+    else:
+        obs_type = None if args.obs_type.lower() == "none" else args.obs_type
     flags = {"base": args.base, "k": args.k, "coherence_coef": args.coherence_coef,
              "temperature": args.temperature, "policy": args.policy,
              "frame_scale": (None if args.frame_scale is None else args.frame_scale[0]

@@ -110,9 +110,12 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 # MuJoCo assemblies: candidates [x, y, z, grip] as offsets from the end effector (the obs's
 # entries −7…−5) in units of one step's largest move (2 cm); the gripper command as it is.
-for _name, _obs_dim in (("PegInsertion", 17), ("PegAndCap", 24), ("TwoPegs", 27)):
+for _name, _obs_dim, _base in (("PegInsertion", 17, "peg-insertion-mlp"),
+                               ("PegAndCap", 24, "peg-and-cap-mlp"),
+                               ("TwoPegs", 27, "two-pegs-mlp")):
     for _variant in ("", "Noisy"):
         PRESETS[f"tas_sb3/{_name}{_variant}-v0:None"] = {
+            "base": _base,
             "frame_reference": (_obs_dim - 7, _obs_dim - 6, _obs_dim - 5, -1),
             "frame_scale": (0.02, 0.02, 0.02, 1.0),
             "warm_start_steps": 20_000,
