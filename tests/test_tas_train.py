@@ -196,6 +196,6 @@ def test_mujoco_presets_pick_the_tasks_base_and_an_end_effector_frame():
     assert config.base == "peg-and-cap-mlp"
     # Candidates [x, y, z, grip]: offsets from the end effector (obs -7..-5), grip as it is.
     assert config.frame_reference == (17, 18, 19, -1)
-    assert config.frame_scale == (0.02, 0.02, 0.02, 1.0)
+    assert config.frame_scale == (0.02, 0.02, 0.02, 1.0) and not config.sparse_reward
     assert TASTrainConfig.for_env("tas_sb3/PegAndCapNoisy-v0", None,
                                   base="mine").base == "mine"

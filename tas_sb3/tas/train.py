@@ -119,6 +119,9 @@ for _name, _obs_dim, _base in (("PegInsertion", 17, "peg-insertion-mlp"),
             "frame_reference": (_obs_dim - 7, _obs_dim - 6, _obs_dim - 5, -1),
             "frame_scale": (0.02, 0.02, 0.02, 1.0),
             "warm_start_steps": 20_000,
+            # The env's own reward: +1 per completed subtask (sparse already), so that the
+            # two-stage tasks reward their first pair as FurnitureBench does.
+            "sparse_reward": False,
         }
 """Per-task defaults (``"<env id>:<obs type>"``), as rl-zoo keeps per-env hyperparameters."""
 
