@@ -197,7 +197,10 @@ def _table(title: str, cells: Sequence[dict[str, Any]], paper: dict[str, Any]) -
     return lines
 
 
-def _plot_curves(groups: dict[str, list[dict[str, Any]]], path: Path, title: str) -> None:
+def _plot_curves(groups: dict[str, list[dict[str, Any]]], path: Path, title: str,
+                 levels: dict[str, float] | None = None) -> None:
+    """Success against env steps per group (with CIs); ``levels``: untrained rows (the base)
+    as dashed horizontal lines."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -212,6 +215,8 @@ def _plot_curves(groups: dict[str, list[dict[str, Any]]], path: Path, title: str
         lo = [100 * max(p["eval_success"] - p["ci_low"], 0) for p in curve]
         hi = [100 * max(p["ci_high"] - p["eval_success"], 0) for p in curve]
         ax.errorbar(x, y, yerr=[lo, hi], fmt="o-", capsize=2, label=label)
+    for label, rate in (levels or {}).items():
+        ax.axhline(100 * rate, linestyle="--", color="gray", label=label)
     ax.set(xlabel="env steps", ylabel="success rate (%)", ylim=(0, 100), title=title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
@@ -263,8 +268,10 @@ def render(snapshot: Path, out: Path, figures: Path, intro: str = "") -> str:
         lines += _table(title, tables[key], PAPER.get(key, {}))
         if table == "residual":
             curves = {c["row"]: c["training"]["curve"] for c in tables[key] if c.get("training")}
+            levels = {c["row"]: c["summary"]["success_rate"] for c in tables[key]
+                      if not c.get("training")}
             name = f"residual-{_slug(col)}-curves.png"
-            _plot_curves(curves, figures / name, title.split(" — ")[0])
+            _plot_curves(curves, figures / name, title.split(" — ")[0], levels)
             lines += [f"![{title}](figures/{name})", ""]
     tas = {col: c["training"]["curve"] for key, group in tables.items()
            for c in group if key.startswith("pusht/") and c["row"] == "TAS"
