@@ -226,3 +226,18 @@ def test_shipped_bases_fit_their_tasks(task):
     # Its first targets lead the hand toward the first part to grasp.
     part = obs[:3]
     assert np.linalg.norm(chunk[0, 8, :2] - part[:2]) < np.linalg.norm(obs[-7:-5] - part[:2])
+
+
+def test_shipped_noisy_peg_selector_loads_and_plays():
+    from tas_sb3.evaluation import evaluate
+    from tas_sb3.tas.agent import load_selector
+
+    agent = load_selector("peg-insertion-noisy-mlp-tas")
+    assert agent.base.metadata["name"] == "peg-insertion-mlp" and agent.k == 8
+    assert agent.config.env == "tas_sb3/PegInsertionNoisy-v0"
+    result = evaluate(agent.executor(), agent.make_env, 2, n_envs=2, base_seed=300000,
+                      progress=False)
+    # Contact physics amplifies float differences between batch sizes and CPUs, so the
+    # recorded per-episode outcomes are not replayed exactly; the episodes run to their end.
+    assert all(e.success or e.length == 200 for e in result.episodes)
+    assert result.summary()["n_episodes"] == 2

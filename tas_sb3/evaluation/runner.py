@@ -1,9 +1,11 @@
 """The evaluation runner: any executor, N episodes, fixed seeds, one set of metrics.
 
 Episode ``i`` is reset with seed ``base_seed + i`` whichever env runs it, so a result does not
-depend on ``n_envs`` (for a stochastic policy, torch's global RNG is seeded with ``base_seed``
-too, but which sample lands in which episode then depends on the batching). The envs are a plain
-list stepped in lockstep: each env takes the next unplayed episode when its own one ends.
+depend on ``n_envs`` — up to float differences of batched inference at other batch sizes, which
+contact-rich physics (the MuJoCo tasks) can amplify into a different episode. For a stochastic
+policy, torch's global RNG is seeded with ``base_seed`` too, but which sample lands in which
+episode then depends on the batching. The envs are a plain list stepped in lockstep: each env
+takes the next unplayed episode when its own one ends.
 
 Metrics per episode (read from ``info``): success (``info["is_success"]`` at any step), maximum
 coverage (``info["coverage"]``, the reset info included), length, the agent's mean speed and

@@ -134,8 +134,9 @@ def ship_selector(run_folder: str | Path, name: str, base: str | None = None,
 def _model_card(name: str, config: TASTrainConfig, final: dict[str, Any],
                 run_folder: Path) -> str:
     def row(label: str, s: dict[str, Any]) -> str:
+        cov = s["mean_max_coverage"]
         return (f"| {label} | {100 * s['success_rate']:.1f}% | [{100 * s['success_ci_low']:.1f}, "
-                f"{100 * s['success_ci_high']:.1f}] | {s['mean_max_coverage']:.3f} |")
+                f"{100 * s['success_ci_high']:.1f}] | {'—' if cov != cov else f'{cov:.3f}'} |")
 
     seeds = f"{final['eval_seed']}..{final['eval_seed'] + final['n_episodes'] - 1}"
     wall = "(not recorded)"
