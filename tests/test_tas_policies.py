@@ -109,7 +109,8 @@ def test_fast_predict_gives_what_sb3s_predict_gives(policy):
             np.testing.assert_array_equal(fast, generic)
             one = {key: value[1] for key, value in obs.items()}
             single, _ = model.policy.predict(one, deterministic=True)
-            assert single.shape == () and single == model.policy.predict(obs, deterministic=True)[0][1]
+            batch, _ = model.policy.predict(obs, deterministic=True)
+            assert single.shape == () and single == batch[1]
         obs, *_ = venv.step(fast)
 
 
