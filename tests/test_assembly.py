@@ -241,3 +241,16 @@ def test_shipped_noisy_peg_selector_loads_and_plays():
     # recorded per-episode outcomes are not replayed exactly; the episodes run to their end.
     assert all(e.success or e.length == 200 for e in result.episodes)
     assert result.summary()["n_episodes"] == 2
+
+
+def test_a_custom_spec_is_a_task_with_the_same_machinery():
+    from tas_sb3.envs.assembly import AssemblySpec, Part, Socket, Stage, collect_demos
+
+    spec = AssemblySpec("peg-far", parts=(Part("peg", PEG_HALF, home=(-0.12, 0.08)),),
+                        sockets=(Socket("socket", home=(0.14, -0.08)),),
+                        stages=(Stage("peg", "socket"),), max_episode_steps=250)
+    check_env(AssemblyEnv(spec))
+    demos = collect_demos(spec, n_episodes=3)
+    assert len(demos["episode_ends"]) == 3 and demos["attempts"] <= 4
+    with pytest.raises(ValueError, match="unknown part"):
+        AssemblyEnv(AssemblySpec("bad", spec.parts, spec.sockets, (Stage("peg", "hole"),), 10))
