@@ -254,3 +254,6 @@ def test_a_custom_spec_is_a_task_with_the_same_machinery():
     assert len(demos["episode_ends"]) == 3 and demos["attempts"] <= 4
     with pytest.raises(ValueError, match="unknown part"):
         AssemblyEnv(AssemblySpec("bad", spec.parts, spec.sockets, (Stage("peg", "hole"),), 10))
+    two = (*spec.parts, Part("peg2", PEG_HALF, home=(-0.12, -0.08)))
+    with pytest.raises(ValueError, match="exactly one"):
+        AssemblyEnv(AssemblySpec("bad", two, spec.sockets, (Stage("peg", "peg2"),), 10))

@@ -270,6 +270,11 @@ class AssemblyEnv(gym.Env[np.ndarray, np.ndarray]):
             if stage.part not in self.parts or stage.target not in {**self.parts,
                                                                     **self.sockets}:
                 raise ValueError(f"stage {stage} names an unknown part or target")
+            holes = [self.parts[stage.part].hole is not None,
+                     stage.target in self.sockets or self.parts[stage.target].hole is not None]
+            if sum(holes) != 1:
+                raise ValueError(f"stage {stage}: exactly one of part and target must have a "
+                                 "hole (a socket, or a part with hole=...)")
         self._body = {name: m.body(name).id for name in [*self.parts, *self.sockets, "hand"]}
         self._qpos = {name: m.joint(name).qposadr[0] for name in [*self.parts, "hand"]}
         self._hand_dof = m.joint("hand").dofadr[0]
