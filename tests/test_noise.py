@@ -78,3 +78,8 @@ def test_bad_groups_are_named():
         ObservationNoise(Still(), {"x": NoiseGroup([9], 0.1)})
     with pytest.raises(ValueError, match="fours"):
         NoiseGroup([0, 1, 2], kind="quaternion")
+
+
+def test_overlapping_groups_are_refused():
+    with pytest.raises(ValueError, match="overlap"):
+        ObservationNoise(Still(), {"a": NoiseGroup(range(0, 3), 0.1), "b": NoiseGroup([2], 0.1)})

@@ -117,6 +117,10 @@ class ObservationNoise(gym.ObservationWrapper):
             if np.any((group._idx < 0) | (group._idx >= space.shape[0])):
                 raise ValueError(f"noise group {name!r} names entries outside the "
                                  f"{space.shape[0]}-D observation")
+        every = np.concatenate([g._idx for g in groups.values()] or [np.zeros(0, np.int64)])
+        if len(np.unique(every)) != len(every):
+            raise ValueError("noise groups overlap: each observation entry may belong to one "
+                             "group only")
         self.groups = dict(groups)
         self.rng = np.random.default_rng()
         self.bias: dict[str, np.ndarray] = {}
