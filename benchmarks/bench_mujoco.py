@@ -60,7 +60,7 @@ def bare_rate(task: str, episodes: list[tuple[int, np.ndarray]]) -> float:
         start = time.perf_counter()
         for a in actions:
             mocap = data.mocap_pos[0]
-            goal = mocap + np.clip(a[:3] - mocap, -0.02, 0.02)
+            goal = mocap + np.clip(a[:3] - mocap, -env.max_step, env.max_step)
             data.ctrl[:] = 0.02 * (a[3] + 1.0)
             data.mocap_pos[0] = goal
             for _ in range(substeps):

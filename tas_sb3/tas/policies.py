@@ -339,6 +339,8 @@ class _SelectorHooks:
                             f"space must be Discrete({layout.k}), got {action_space}")
         self.layout = layout
         self.candidate_frame = candidate_frame
+        # SB3 rescales image observations in predict; the lean predict then defers to it.
+        self._has_image_obs = any(is_image_space(sub) for sub in observation_space.spaces.values())
         self.selector_kwargs = dict(selector_kwargs or {})
         super().__init__(  # type: ignore[call-arg]
             observation_space, action_space, lr_schedule, *args,
@@ -411,9 +413,8 @@ class _SelectorHooks:
         (every TAS input is a float ``Box``): the selector then costs about its networks alone
         at rollout time. Action masks, or observations SB3 would rescale (images), take SB3's
         own path."""
-        space = self.observation_space
-        if kwargs.get("action_masks") is not None or not isinstance(observation, dict) or any(
-                is_image_space(sub) for sub in space.spaces.values()):  # type: ignore[attr-defined]
+        if kwargs.get("action_masks") is not None or not isinstance(observation, dict) \
+                or self._has_image_obs:
             return super().predict(observation, state, episode_start,  # type: ignore[misc]
                                    deterministic, **kwargs)
         single = np.ndim(observation["mask"]) == 1
