@@ -52,6 +52,22 @@ PAPER: dict[str, dict[str, tuple[float, float | None]]] = {
                                       "FineTune": (6.8, 20.0)},
     "mujoco/two-pegs, MLP": {"Vanilla-O": (3.8, 74.6), "Vanilla-C": (0.0, 0.0),
                              "EMA": (0.7, 74.2), "TAS": (77.1, 96.6), "FineTune": (7.5, 77.4)},
+    # ... and the Diffusion Policy base (BID-O / BID-C as the paper ran them).
+    "mujoco/peg-insertion, DP": {"Vanilla-O": (63.8, None), "Vanilla-C": (0.0, None),
+                                 "EMA": (53.0, None), "BID-O": (0.0, None),
+                                 "BID-C": (62.4, None), "TAS": (78.1, None)},
+    "mujoco/peg-insertion-noisy, DP": {"Vanilla-O": (14.1, None), "Vanilla-C": (0.0, None),
+                                       "EMA": (14.9, None), "BID-O": (0.0, None),
+                                       "BID-C": (18.9, None), "TAS": (63.4, None)},
+    "mujoco/peg-and-cap, DP": {"Vanilla-O": (7.2, 11.6), "Vanilla-C": (0.0, 0.0),
+                               "EMA": (4.5, 10.5), "BID-O": (0.0, 0.0), "BID-C": (5.4, 11.5),
+                               "TAS": (51.6, 61.4)},
+    "mujoco/peg-and-cap-noisy, DP": {"Vanilla-O": (2.0, 7.5), "Vanilla-C": (0.0, 0.0),
+                                     "EMA": (2.1, 7.9), "BID-O": (0.0, 0.0),
+                                     "BID-C": (2.9, 9.1), "TAS": (36.7, 46.3)},
+    "mujoco/two-pegs, DP": {"Vanilla-O": (5.4, 60.3), "Vanilla-C": (0.0, 0.0),
+                            "EMA": (4.2, 62.9), "BID-O": (0.0, 0.0), "BID-C": (4.0, 71.5),
+                            "TAS": (54.7, 92.5)},
     # Table V (selector architectures, PushT + MLP).
     "selector/MLP": {"space-aware (TASPolicy)": (88.2, 0.9205),
                      "implicit MLP": (76.9, 0.8631), "explicit MLP": (58.5, 0.7772)},
@@ -227,11 +243,15 @@ def _plot_curves(groups: dict[str, list[dict[str, Any]]], path: Path, title: str
 
 
 def _analogue(col: str) -> str:
-    """The FurnitureBench task a MuJoCo column ("peg-and-cap-noisy, MLP") stands for."""
+    """Which FurnitureBench task a MuJoCo column ("peg-and-cap-noisy, MLP") stands for."""
     task = col.split(",")[0]
     names = {"peg-insertion": "One Leg", "peg-and-cap": "Lamp", "two-pegs": "Round Table"}
     name = names.get(task.removesuffix("-noisy"), task)
-    return f"{name} Noise" if task.endswith("-noisy") else name
+    if not task.endswith("-noisy"):
+        return f"{name} analogue"
+    if name in ("One Leg", "Lamp"):
+        return f"{name} Noise analogue"
+    return f"{name} analogue with noise; the paper adds noise to One Leg and Lamp only"
 
 
 def _slug(text: str) -> str:
@@ -255,10 +275,10 @@ def render(snapshot: Path, out: Path, figures: Path, intro: str = "") -> str:
               "coherence": "Coherence penalty λ, PushT + {col} — paper Table VI (on One Leg)",
               "sync": "Synchronous candidates vs TAS, PushT + {col} — paper Fig. 5",
               "residual": "Residual RL, {col} — paper Fig. 7",
-              "mujoco": "MuJoCo {col} ({analogue} analogue) — paper Tables III–IV"}
+              "mujoco": "MuJoCo {col} ({analogue}) — paper Tables III–IV"}
     def order(key: str) -> tuple[int, int, str]:
         table, col = key.split("/", 1)
-        cols = [*COL_ORDER, *(f"{task}, MLP" for task in MUJOCO_ORDER)]
+        cols = [*COL_ORDER, *(f"{task}, {arch}" for task in MUJOCO_ORDER for arch in ("MLP", "DP"))]
         return (list(titles).index(table) if table in titles else len(titles),
                 cols.index(col) if col in cols else len(cols), key)
 

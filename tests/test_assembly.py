@@ -215,12 +215,17 @@ def test_rgb_array_frames_show_the_scene():
     assert AssemblyEnv("two-pegs").render() is None                 # no render_mode
 
 
-@pytest.mark.parametrize("task", TASKS)
-def test_shipped_bases_fit_their_tasks(task):
-    policy = load_chunking_policy(f"{task}-mlp")
-    assert policy.config.obs_shape == (SPECS[task].obs_dim,) and policy.action_dim == 4
+SHIPPED_BASES = [(f"{task}-mlp", task) for task in TASKS] + [
+    ("peg-and-cap-noisy-mlp", "peg-and-cap-noisy")]
+
+
+@pytest.mark.parametrize(("name", "task"), SHIPPED_BASES)
+def test_shipped_bases_fit_their_tasks(name, task):
+    policy = load_chunking_policy(name)
+    spec = SPECS[task.removesuffix("-noisy")]
+    assert policy.config.obs_shape == (spec.obs_dim,) and policy.action_dim == 4
     assert policy.metadata["task"] == task
-    obs, _ = AssemblyEnv(task).reset(seed=0)
+    obs, _ = AssemblyEnv(spec).reset(seed=0)
     chunk = policy.predict_chunk(np.stack([obs, obs])[None])
     assert chunk.shape == (1, policy.horizon, 4) and np.all(np.isfinite(chunk))
     # Its first targets lead the hand toward the first part to grasp.

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from tas_sb3.cli import main
-from tas_sb3.report import collect, render
+from tas_sb3.report import _analogue, collect, render
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,3 +50,9 @@ def test_collect_reads_an_evaluation_and_a_training_run(tmp_path):
                                 "eval": str(tmp_path / "nowhere"), "executor": "ema"}]))
     with pytest.raises(FileNotFoundError, match="pusht/MLP/EMA"):
         collect(bad, tmp_path / "cells2.json")
+
+
+def test_mujoco_titles_name_the_furniturebench_task_and_where_the_paper_has_no_noise():
+    assert _analogue("peg-insertion, MLP") == "One Leg analogue"
+    assert _analogue("peg-and-cap-noisy, DP") == "Lamp Noise analogue"
+    assert "the paper adds noise to One Leg and Lamp only" in _analogue("two-pegs-noisy, MLP")
