@@ -189,12 +189,14 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
         obs = self._check_obs(as_numpy(obs_history))
         obs_n = torch.from_numpy(self.obs_normalizer.normalize(obs))
         was_training = self.training
-        self.eval()
+        if was_training:  # eval() walks every submodule: only when there is something to switch
+            self.eval()
         try:
             with torch.inference_mode():
                 chunk_n = self.sample(obs_n).numpy()
         finally:
-            self.train(was_training)
+            if was_training:
+                self.train()
         return check_chunk(self.unnormalize_chunk(obs, chunk_n), obs.shape[0], self.horizon,
                            self.action_dim)
 
