@@ -233,18 +233,22 @@ def test_shipped_bases_fit_their_tasks(name, task):
     assert np.linalg.norm(chunk[0, 8, :2] - part[:2]) < np.linalg.norm(obs[-7:-5] - part[:2])
 
 
-def test_shipped_noisy_peg_selector_loads_and_plays():
+@pytest.mark.parametrize(("name", "base", "env_id"), [
+    ("peg-insertion-noisy-mlp-tas", "peg-insertion-mlp", "tas_sb3/PegInsertionNoisy-v0"),
+    ("peg-and-cap-noisy-mlp-tas", "peg-and-cap-noisy-mlp", "tas_sb3/PegAndCapNoisy-v0")])
+def test_shipped_noisy_selectors_load_and_play(name, base, env_id):
     from tas_sb3.evaluation import evaluate
     from tas_sb3.tas.agent import load_selector
 
-    agent = load_selector("peg-insertion-noisy-mlp-tas")
-    assert agent.base.metadata["name"] == "peg-insertion-mlp" and agent.k == 8
-    assert agent.config.env == "tas_sb3/PegInsertionNoisy-v0"
+    agent = load_selector(name)
+    assert agent.base.metadata["name"] == base and agent.k == 8
+    assert agent.config.env == env_id
+    cap = SPECS[agent.base.metadata["task"].removesuffix("-noisy")].max_episode_steps
     result = evaluate(agent.executor(), agent.make_env, 2, n_envs=2, base_seed=300000,
                       progress=False)
     # Contact physics amplifies float differences between batch sizes and CPUs, so the
     # recorded per-episode outcomes are not replayed exactly; the episodes run to their end.
-    assert all(e.success or e.length == 200 for e in result.episodes)
+    assert all(e.success or e.length == cap for e in result.episodes)
     assert result.summary()["n_episodes"] == 2
 
 

@@ -133,10 +133,14 @@ def ship_selector(run_folder: str | Path, name: str, base: str | None = None,
 
 def _model_card(name: str, config: TASTrainConfig, final: dict[str, Any],
                 run_folder: Path) -> str:
+    staged = "sr1" in final["base"]  # a multi-stage task: SR is the whole, SR1 the first stage
+
     def row(label: str, s: dict[str, Any]) -> str:
         cov = s["mean_max_coverage"]
+        sr1 = f" {100 * s['sr1']:.1f}% |" if staged else ""
         return (f"| {label} | {100 * s['success_rate']:.1f}% | [{100 * s['success_ci_low']:.1f}, "
-                f"{100 * s['success_ci_high']:.1f}] | {'—' if cov != cov else f'{cov:.3f}'} |")
+                f"{100 * s['success_ci_high']:.1f}] |{sr1} "
+                f"{'—' if cov != cov else f'{cov:.3f}'} |")
 
     seeds = f"{final['eval_seed']}..{final['eval_seed'] + final['n_episodes'] - 1}"
     wall = "(not recorded)"
@@ -163,8 +167,8 @@ def _model_card(name: str, config: TASTrainConfig, final: dict[str, Any],
         "",
         f"## Evaluation ({final['n_episodes']} episodes, seeds {seeds}, argmax selection)",
         "",
-        "| executor | SR | 95% Wilson CI | mean max coverage |",
-        "|---|---|---|---|",
+        "| executor | SR | 95% Wilson CI |" + (" SR1 |" if staged else "") + " mean max coverage |",
+        "|---|---|---|" + ("---|" if staged else "") + "---|",
         row(f"base, Vanilla-O ({config.k} actions per chunk)", final["base"]),
         row("TAS", final[final.get("method", "tas")]),
         "",
