@@ -279,14 +279,14 @@ def render(snapshot: Path, out: Path, figures: Path, intro: str = "") -> str:
     def order(key: str) -> tuple[int, int, str]:
         table, col = key.split("/", 1)
         cols = [*COL_ORDER, *(f"{task}, {arch}" for task in MUJOCO_ORDER for arch in ("MLP", "DP"))]
-        col = col.split(" (")[0]       # "peg-and-cap-noisy, MLP (noisy demos)" sits by its base
+        col = col.split(":")[0]        # "peg-and-cap-noisy, MLP: noisy demos" sits by its base
         return (list(titles).index(table) if table in titles else len(titles),
                 cols.index(col) if col in cols else len(cols), key)
 
     for key in sorted(tables, key=order):
         table, col = key.split("/", 1)
         title = titles.get(table, "{col}").format(col=col, analogue=_analogue(col))
-        lines += _table(title, tables[key], PAPER.get(key.split(" (")[0], {}))
+        lines += _table(title, tables[key], PAPER.get(key.split(":")[0], {}))
         if table == "residual":
             curves = {c["row"]: c["training"]["curve"] for c in tables[key] if c.get("training")}
             levels = {c["row"]: c["summary"]["success_rate"] for c in tables[key]
