@@ -1,6 +1,7 @@
 """Latency of ``predict_chunk`` (batch 1 and 256) and peak memory of BC training, per architecture.
 
     .venv/bin/python benchmarks/bench_chunking.py [--archs mlp cvae] [--threads 1]
+    .venv/bin/python benchmarks/bench_chunking.py --archs --checkpoints peg-insertion-diffusion
 
 Each architecture uses its default (paper) config on PushT keypoints (obs 20, c = 2); the
 diffusion policy is timed once per DDIM step count (``--diffusion-steps``). The latency is the
@@ -21,7 +22,7 @@ import time
 import numpy as np
 import torch
 
-from tas_sb3.chunking import ARCHITECTURES, MinMaxNormalizer
+from tas_sb3.chunking import ARCHITECTURES, MinMaxNormalizer, load_chunking_policy
 
 _BC_CHILD = """
 import resource, sys, tempfile, torch
@@ -42,8 +43,9 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
 """
 
 
-def latency_ms(policy, batch: int, repeats: int) -> float:
-    obs = np.random.default_rng(0).uniform(0, 512, size=(batch, policy.obs_horizon, 20))
+def latency_ms(policy, batch: int, repeats: int, high: float = 512.0) -> float:
+    shape = (batch, policy.obs_horizon, *policy.config.obs_shape)
+    obs = np.random.default_rng(0).uniform(0, high, size=shape)
     policy.predict_chunk(obs)  # warm-up
     times = []
     for _ in range(repeats):
@@ -55,13 +57,21 @@ def latency_ms(policy, batch: int, repeats: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--archs", nargs="+", default=sorted(ARCHITECTURES))
+    parser.add_argument("--archs", nargs="*", default=sorted(ARCHITECTURES))
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=50)
     parser.add_argument("--bc-steps", type=int, default=200)
     parser.add_argument("--diffusion-steps", type=int, nargs="+", default=[5, 10, 20])
+    parser.add_argument("--checkpoints", nargs="*", default=[],
+                        help="also time these shipped bases, at batch 1, 64 (a TAS run's envs) "
+                             "and 256, with their own configs")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    for name in args.checkpoints:
+        policy = load_chunking_policy(name)
+        print(json.dumps({"checkpoint": name, "arch": policy.arch, **{
+            f"latency_b{b}_ms": round(latency_ms(policy, b, args.repeats, high=0.1), 3)
+            for b in (1, 64, 256)}}), flush=True)
     rows = []
     for arch in args.archs:
         cls = ARCHITECTURES[arch]
