@@ -8,6 +8,7 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from stable_baselines3.common.env_checker import check_env
 
 import tas_sb3  # noqa: F401  (registers the env ids)
@@ -216,7 +217,8 @@ def test_rgb_array_frames_show_the_scene():
 
 
 SHIPPED_BASES = [(f"{task}-mlp", task) for task in TASKS] + [
-    ("peg-and-cap-noisy-mlp", "peg-and-cap-noisy"), ("peg-insertion-diffusion", "peg-insertion")]
+    ("peg-and-cap-noisy-mlp", "peg-and-cap-noisy")] + [
+    (f"{task}-diffusion", task) for task in TASKS]
 
 
 @pytest.mark.parametrize(("name", "task"), SHIPPED_BASES)
@@ -226,6 +228,7 @@ def test_shipped_bases_fit_their_tasks(name, task):
     assert policy.config.obs_shape == (spec.obs_dim,) and policy.action_dim == 4
     assert policy.metadata["task"] == task
     obs, _ = AssemblyEnv(spec).reset(seed=0)
+    torch.manual_seed(0)  # the diffusion bases sample
     chunk = policy.predict_chunk(np.stack([obs, obs])[None])
     assert chunk.shape == (1, policy.horizon, 4) and np.all(np.isfinite(chunk))
     # Its first targets lead the hand toward the first part to grasp.
