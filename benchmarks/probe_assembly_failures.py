@@ -43,12 +43,12 @@ def main() -> None:
         for seed in range(args.seed, args.seed + args.episodes):
             obs, _ = env.reset(seed=seed)
             history, done, info = [obs, obs], False, {}
-            while not done:
+            while not done and len(history) - 2 < spec.max_episode_steps:
                 chunk = policy.predict_chunk(np.stack(history[-policy.obs_horizon:])[None])[0]
                 for action in chunk[:8]:
                     obs, _, terminated, truncated, info = env.step(action)
                     history.append(obs)
-                    done = terminated or truncated
+                    done = terminated or truncated or len(history) - 2 >= spec.max_episode_steps
                     if done:
                         break
             if info["is_success"]:
@@ -59,9 +59,9 @@ def main() -> None:
             failures.append(f"{seed}: held {bool(info['grasped'])}, "
                             f"off {1e3 * np.linalg.norm(part[:2] - target[:2]):.1f} mm")
         label = f"{steps} sampler steps" if steps is not None else "base"
-        print(f"{args.base} on {task}, {label}: {successes}/{args.episodes} succeed")
+        print(f"{args.base} on {task}, {label}: {successes}/{args.episodes} succeed", flush=True)
         for line in failures:
-            print("   ", line)
+            print("   ", line, flush=True)
 
 
 if __name__ == "__main__":
