@@ -42,15 +42,14 @@ def main() -> None:
         successes, failures = 0, []
         for seed in range(args.seed, args.seed + args.episodes):
             obs, _ = env.reset(seed=seed)
-            history, done, info = [obs, obs], False, {}
-            while not done and len(history) - 2 < spec.max_episode_steps:
-                chunk = policy.predict_chunk(np.stack(history[-policy.obs_horizon:])[None])[0]
-                for action in chunk[:8]:
-                    obs, _, terminated, truncated, info = env.step(action)
-                    history.append(obs)
-                    done = terminated or truncated or len(history) - 2 >= spec.max_episode_steps
-                    if done:
-                        break
+            history, info = [obs] * policy.obs_horizon, {}
+            for t in range(spec.max_episode_steps):       # the task's cap, as the runner has it
+                if t % 8 == 0:
+                    chunk = policy.predict_chunk(np.stack(history[-policy.obs_horizon:])[None])[0]
+                obs, _, terminated, truncated, info = env.step(chunk[t % 8])
+                history.append(obs)
+                if terminated or truncated:
+                    break
             if info["is_success"]:
                 successes += 1
                 continue
