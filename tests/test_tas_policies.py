@@ -101,17 +101,29 @@ def test_fast_predict_gives_what_sb3s_predict_gives(policy):
     model.learn(24)                                      # leaves training mode on
     obs = venv.reset()
     for t in range(6):
-        for deterministic in (True, False):
-            torch.manual_seed(t)
-            fast, _ = model.policy.predict(obs, deterministic=deterministic)
-            torch.manual_seed(t)
-            generic, _ = ActorCriticPolicy.predict(model.policy, obs, deterministic=deterministic)
-            np.testing.assert_array_equal(fast, generic)
-            one = {key: value[1] for key, value in obs.items()}
-            single, _ = model.policy.predict(one, deterministic=True)
-            batch, _ = model.policy.predict(obs, deterministic=True)
-            assert single.shape == () and single == batch[1]
+        if t == 2:
+            partly_masked = obs                          # 3 of the K candidates exist
+        fast, _ = model.policy.predict(obs, deterministic=True)
+        generic, _ = ActorCriticPolicy.predict(model.policy, obs, deterministic=True)
+        np.testing.assert_array_equal(fast, generic)
+        one = {key: value[1] for key, value in obs.items()}
+        single, _ = model.policy.predict(one, deterministic=True)
+        assert single.shape == () and single == fast[1]
         obs, *_ = venv.step(fast)
+    # Sampled actions follow SB3's distribution (a different random stream): the frequencies
+    # of 4,000 draws per env against the softmax of the masked logits.
+    draws, obs = 4000, partly_masked
+    assert obs["mask"].sum(axis=1).tolist() == [3, 3, 3]
+    many = {key: np.repeat(value, draws, axis=0) for key, value in obs.items()}
+    torch.manual_seed(0)
+    sampled, _ = model.policy.predict(many, deterministic=False)
+    with torch.no_grad():
+        dist = model.policy.get_distribution(model.policy.obs_to_tensor(obs)[0])
+        probs = dist.distribution.probs.numpy()
+    for env in range(len(probs)):
+        counts = np.bincount(sampled[env * draws:(env + 1) * draws], minlength=K) / draws
+        np.testing.assert_allclose(counts, probs[env], atol=0.03)
+        assert np.all(counts[obs["mask"][env] == 0] == 0)
 
 
 def test_maskable_ppo_with_selector_and_stock_policies():

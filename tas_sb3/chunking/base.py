@@ -67,6 +67,12 @@ class MinMaxNormalizer:
             raise ValueError("normalizer bounds must be finite with high >= low")
         object.__setattr__(self, "low", low)
         object.__setattr__(self, "high", high)
+        # Computed once: normalize() runs several times per env step inside TAS.
+        span = high - low
+        scale = np.where(span > 0, 2.0 / np.where(span > 0, span, 1.0), 0.0).astype(np.float32)
+        scale.flags.writeable = False
+        object.__setattr__(self, "_scale", scale)
+        object.__setattr__(self, "_live", scale > 0)
 
     @classmethod
     def fit(cls, data: np.ndarray, min_span: float = 0.0) -> MinMaxNormalizer:
@@ -82,13 +88,13 @@ class MinMaxNormalizer:
 
     @property
     def scale(self) -> np.ndarray:
-        span = self.high - self.low
-        return np.where(span > 0, 2.0 / np.where(span > 0, span, 1.0), 0.0).astype(np.float32)
+        """``2 / (high − low)`` per dimension (0 where ``high == low``), read-only."""
+        return self._scale
 
     def normalize(self, x: np.ndarray) -> np.ndarray:
-        return ((np.asarray(x, dtype=np.float32) - self.low) * self.scale - 1.0).astype(
+        return ((np.asarray(x, dtype=np.float32) - self.low) * self._scale - 1.0).astype(
             np.float32
-        ) * (self.scale > 0)
+        ) * self._live
 
     def unnormalize(self, y: np.ndarray) -> np.ndarray:
         span = self.high - self.low

@@ -212,9 +212,12 @@ class TASEngine:
     def select(self, indices: np.ndarray) -> np.ndarray:
         """Pick candidate ``indices`` (one per env); returns the env actions ``[n_envs, A]``."""
         sel = self.cache.select(indices)
-        diff = self.to_selector_units(sel.action) - self.to_selector_units(sel.successor)
-        self._penalty = np.where(sel.has_successor,
-                                 self.coherence_coef * np.sum(diff**2, axis=-1), 0.0)
+        if self.coherence_coef > 0:
+            diff = self.to_selector_units(sel.action) - self.to_selector_units(sel.successor)
+            self._penalty = np.where(sel.has_successor,
+                                     self.coherence_coef * np.sum(diff**2, axis=-1), 0.0)
+        else:
+            self._penalty = np.zeros(self.n_envs)
         self._selection = sel
         return sel.action.copy()
 
@@ -225,11 +228,14 @@ class TASEngine:
         if self._selection is None:
             raise RuntimeError("reward() before select()")
         task_reward, success = self.success_reward(task_reward, infos, dones)
-        for e, info in enumerate(infos):
-            info["tas_index"] = int(self._selection.index[e])
-            info["tas_pattern"] = PATTERN_NAMES[int(self._selection.pattern[e])]
-            info["tas_coherence_penalty"] = float(self._penalty[e])
-            info["is_success"] = bool(success[e])
+        # Python scalars, converted once for the whole batch.
+        for info, index, pattern, penalty, succeeded in zip(
+                infos, self._selection.index.tolist(), self._selection.pattern.tolist(),
+                self._penalty.tolist(), success.tolist(), strict=True):
+            info["tas_index"] = index
+            info["tas_pattern"] = PATTERN_NAMES[pattern]
+            info["tas_coherence_penalty"] = penalty
+            info["is_success"] = succeeded
         return (task_reward - self._penalty).astype(np.float32)
 
     def step(self, obs: np.ndarray, terminal_obs: dict[int, np.ndarray]
@@ -241,7 +247,7 @@ class TASEngine:
         :param terminal_obs: env index -> last observation of the episode that just ended
         :return: the selector's observations, and a full one for each ended episode
         """
-        self._history = np.roll(self._history, -1, axis=1)
+        self._history[:, :-1] = self._history[:, 1:]
         self._history[:, -1] = obs
         done = np.array(sorted(terminal_obs), dtype=np.int64)
         histories = self._history

@@ -205,6 +205,29 @@ class SelectorInputs(BaseFeaturesExtractor):
             self.register_buffer("obs_low", torch.as_tensor(low))
             self.register_buffer("obs_gain", torch.as_tensor(
                 _gain(np.asarray(frame.obs_high, dtype=np.float32) - low)))
+        self._derive_affine()
+        self.register_load_state_dict_post_hook(lambda module, _: module._derive_affine())
+
+    def _derive_affine(self) -> None:
+        """The maps of :meth:`forward` as ``x * gain + bias``, one fused op each at rollout
+        time, from the saved buffers (so recomputed after every load). Not saved."""
+        if self.reference_indices is not None:
+            index = torch.tensor(self._reference_at, device=self.scale.device)
+            gain, bias = self.reference_mask, torch.zeros_like(self.reference_mask)
+            if self.normalize_reference:
+                # MinMaxNormalizer.normalize: ((x − low) · g − 1) · [g > 0].
+                live = (self.reference_gain > 0).float()
+                gain = gain * self.reference_gain
+                bias = -(self.reference_low * self.reference_gain + 1.0) * live * \
+                    self.reference_mask
+            self.register_buffer("_ref_index", index, persistent=False)
+            self.register_buffer("_ref_gain", gain, persistent=False)
+            self.register_buffer("_ref_bias", bias, persistent=False)
+        self.register_buffer("_inv_scale", 1.0 / self.scale, persistent=False)
+        if self.normalize_obs:
+            live = (self.obs_gain > 0).float()
+            self.register_buffer("_obs_bias", -(self.obs_low * self.obs_gain + 1.0) * live,
+                                 persistent=False)
 
     def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str,
                               *args: Any, **kwargs: Any) -> None:
@@ -217,15 +240,13 @@ class SelectorInputs(BaseFeaturesExtractor):
         mask = observations["mask"].float()
         cands = observations["candidates"].float()
         if self.reference_indices is not None:
-            ref = obs[:, self._reference_at]
-            if self.normalize_reference:
-                # Same map as MinMaxNormalizer.normalize, so offsets are in candidate units.
-                gain = self.reference_gain
-                ref = ((ref - self.reference_low) * gain - 1.0) * (gain > 0)
-            cands = cands - (ref * self.reference_mask).unsqueeze(1)
-        cands = cands / self.scale * mask.unsqueeze(-1)
+            # The reference in candidate units (normalized as the base normalizes actions).
+            ref = torch.addcmul(self._ref_bias, obs.index_select(1, self._ref_index),
+                                self._ref_gain)
+            cands = cands - ref.unsqueeze(1)
+        cands = cands * self._inv_scale * mask.unsqueeze(-1)
         if self.normalize_obs:
-            obs = ((obs - self.obs_low) * self.obs_gain - 1.0) * (self.obs_gain > 0)
+            obs = torch.addcmul(self._obs_bias, obs, self.obs_gain)
         parts = [obs, cands.flatten(1), mask]
         if self.layout.has_prev:
             parts.append(observations["prev_index"].float())
@@ -237,6 +258,17 @@ def _gain(span: np.ndarray) -> np.ndarray:
     return np.where(span > 0, 2.0 / np.where(span > 0, span, 1.0), 0.0).astype(np.float32)
 
 
+class _MLP(nn.Sequential):
+    """``nn.Sequential`` that calls its layers' ``forward`` directly: the selector's layers are
+    small enough that the per-module hook machinery of ``__call__`` costs a tenth of their
+    rollout time. Module hooks on the layers themselves therefore do not fire."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for layer in self:
+            x = layer.forward(x)
+        return x
+
+
 def _mlp(in_dim: int, hidden: Sequence[int], activation: type[nn.Module], out_dim: int
          ) -> nn.Sequential:
     layers: list[nn.Module] = []
@@ -244,7 +276,7 @@ def _mlp(in_dim: int, hidden: Sequence[int], activation: type[nn.Module], out_di
         layers += [nn.Linear(in_dim, width), activation()]
         in_dim = width
     layers.append(nn.Linear(in_dim, out_dim))
-    return nn.Sequential(*layers)
+    return _MLP(*layers)
 
 
 class CosineSelector(nn.Module):
@@ -267,9 +299,12 @@ class CosineSelector(nn.Module):
         self.action_encoder = _mlp(layout.candidate_dim, hidden, activation, embed_dim)
 
     def forward(self, features: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
-        query = F.normalize(self.state_encoder(features), dim=-1)
-        keys = F.normalize(self.action_encoder(candidates), dim=-1)
-        return torch.einsum("bd,bkd->bk", query, keys) / self.temperature
+        query = self.state_encoder(features)
+        keys = self.action_encoder(candidates)
+        dots = (keys * query.unsqueeze(1)).sum(-1)
+        norms = torch.linalg.vector_norm(keys, dim=-1) * torch.linalg.vector_norm(
+            query, dim=-1, keepdim=True)
+        return dots / (norms.clamp_min(1e-12) * self.temperature)
 
 
 class ImplicitMLPSelector(nn.Module):
@@ -366,10 +401,13 @@ class _SelectorHooks:
         features = self.extract_features(obs)
         return features if isinstance(features, tuple) else (features, features)
 
+    def _logits(self, pi_features: torch.Tensor) -> torch.Tensor:
+        candidates, valid = self.layout.split(pi_features)
+        return self.selector(pi_features, candidates).masked_fill(~valid, MASKED_LOGIT)
+
     def _distribution(self, pi_features: torch.Tensor,
                       action_masks: np.ndarray | torch.Tensor | None = None) -> Distribution:
-        candidates, valid = self.layout.split(pi_features)
-        logits = self.selector(pi_features, candidates).masked_fill(~valid, MASKED_LOGIT)
+        logits = self._logits(pi_features)
         if isinstance(self.action_dist, CategoricalDistribution):
             # What proba_distribution does, minus torch's argument validation: these logits are
             # finite by construction, and the check costs as much as the selector's forward pass.
@@ -404,15 +442,16 @@ class _SelectorHooks:
         return self.value_net(self._features(obs)[1])
 
     def selector_logits(self, obs: PyTorchObs) -> torch.Tensor:
-        """Masked candidate logits ``[B, k]``."""
-        return self._distribution(self._features(obs)[0]).distribution.logits
+        """Masked candidate logits ``[B, k]`` (unnormalized)."""
+        return self._logits(self._features(obs)[0])
 
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
                 deterministic: bool = False, **kwargs: Any) -> tuple[np.ndarray, Any]:
-        """SB3's ``predict`` with the same results, minus its generic per-call preprocessing
-        (every TAS input is a float ``Box``): the selector then costs about its networks alone
-        at rollout time. Action masks, or observations SB3 would rescale (images), take SB3's
-        own path."""
+        """SB3's ``predict`` minus its generic per-call preprocessing (every TAS input is a
+        float ``Box``): the selector then costs about its networks alone at rollout time.
+        Deterministic actions equal SB3's; sampled ones follow the same distribution from
+        another random stream (Gumbel-max). Action masks, or observations SB3 would rescale
+        (images), take SB3's own path."""
         if kwargs.get("action_masks") is not None or not isinstance(observation, dict) \
                 or self._has_image_obs:
             return super().predict(observation, state, episode_start,  # type: ignore[misc]
@@ -425,11 +464,16 @@ class _SelectorHooks:
                    for key, value in observation.items()}
             if single:
                 obs = {key: value.unsqueeze(0) for key, value in obs.items()}
-            logits = self.selector_logits(obs)
+            # SB3's preprocessing of float Boxes is a cast to float, done above.
+            logits = self._logits(self.pi_features_extractor(obs))  # type: ignore[attr-defined]
             if deterministic:
                 actions = logits.argmax(dim=-1)
             else:
-                actions = Categorical(logits=logits, validate_args=False).sample()
+                # Gumbel-max, argmax(logits + G) with G = −log(−log u): a draw from
+                # Categorical(logits) at a third of the cost of building the distribution and
+                # sampling it (another random stream). u = 0 gives G = −inf: that one loses.
+                neg_gumbel = torch.rand_like(logits).log_().neg_().log_()
+                actions = (logits - neg_gumbel).argmax(dim=-1)
         out = actions.numpy()
         return (out.squeeze(axis=0) if single else out), state
 
