@@ -2,7 +2,8 @@
 
     .venv/bin/python benchmarks/bench_tas.py [--base pusht-keypoints-mlp] [--steps 300]
 
-All ratios are measured side by side in one run, single-threaded torch, ``DummyVecEnv``:
+All ratios are measured side by side in one run, single-threaded torch, ``DummyVecEnv``, in
+CPU seconds of this process (the machine is shared; wall time would count other jobs):
 
 1. TAS rollout (selector forward included) vs closed-loop rollout of the same base, 64 envs:
    both make one batched base call per step (goal ≤ 1.15×). Measured twice: executing
@@ -60,17 +61,18 @@ def pusht() -> gym.Env:
 
 
 def seconds_per_step(*steps: Callable[[], None], n: int, block: int = 10) -> list[float]:
-    """Median seconds per call of each ``step``, timed in alternating blocks of ``block`` calls
-    so that a shared machine's changing load hits all of them alike."""
+    """Median CPU seconds of this (single-threaded) process per call of each ``step``, timed
+    in alternating blocks of ``block`` calls: time the machine spends on other jobs does not
+    count, and what load does to caches hits all of them alike."""
     for step in steps:
         step()  # warm-up
     times: list[list[float]] = [[] for _ in steps]
     for _ in range(max(1, n // block)):
         for step, out in zip(steps, times, strict=True):
-            start = time.perf_counter()
+            start = time.process_time()
             for _ in range(block):
                 step()
-            out.append((time.perf_counter() - start) / block)
+            out.append((time.process_time() - start) / block)
     return [statistics.median(t) for t in times]
 
 
@@ -106,31 +108,38 @@ def ppo_steps_per_second(venv: VecEnv, base, config: TASTrainConfig, ppo: dict,
                          timesteps: int) -> float:
     model = PPO(config.policy, venv, policy_kwargs=selector_policy_kwargs(config, base),
                 device="cpu", seed=0, **ppo)
-    start = time.perf_counter()
+    start = time.process_time()
     model.learn(timesteps)
-    return model.num_timesteps / (time.perf_counter() - start)
+    return model.num_timesteps / (time.process_time() - start)
 
 
 def rollout_overhead(base, config: TASTrainConfig, n: int, steps: int) -> None:
     tas_venv = TASVecEnvWrapper(DummyVecEnv([pusht] * n), base, k=config.k)
     model = PPO(config.policy, tas_venv, policy_kwargs=selector_policy_kwargs(config, base),
                 device="cpu", seed=0)
-    t_closed, t_same, t_chosen = seconds_per_step(
+    t_closed, t_same, t_chosen, t_bare = seconds_per_step(
         closed_loop_step(DummyVecEnv([pusht] * n), base),
         selector_step(tas_venv, model, execute=False),
         selector_step(TASVecEnvWrapper(DummyVecEnv([pusht] * n), base, k=config.k), model),
+        selector_step(TASVecEnvWrapper(DummyVecEnv([pusht] * n), base, k=config.k), None),
         n=steps)
     print(f"1. rollout, {n} envs: closed-loop {n / t_closed:,.0f} steps/s; TAS with the "
           f"selector's forward pass, same trajectories {n / t_same:,.0f} steps/s -> "
           f"{t_same / t_closed:.2f}x (goal <= 1.15x); executing the selector's choices "
           f"{n / t_chosen:,.0f} steps/s -> {t_chosen / t_closed:.2f}x")
+    # Where the extra time of the same-trajectory rollout goes, per vec step.
+    print(f"   of the {1e3 * (t_same - t_closed):.2f} ms it adds per step: the TAS wrapper "
+          f"(cache, observation, reward; no selector) {1e3 * (t_bare - t_closed):.2f} ms "
+          f"({t_bare / t_closed:.2f}x), the selector inside the loop "
+          f"{1e3 * (t_same - t_bare):.2f} ms")
     # The selector's share: its predict (the lean path) against SB3's generic predict.
     obs = tas_venv.reset()
     t_lean, t_generic = seconds_per_step(
         lambda: model.policy.predict(obs, deterministic=False),
         lambda: ActorCriticPolicy.predict(model.policy, obs, deterministic=False), n=steps)
-    print(f"   selector predict at {n} envs: {1e3 * t_lean:.2f} ms (SB3's generic predict "
-          f"{1e3 * t_generic:.2f} ms) of a closed-loop step's {1e3 * t_closed:.2f} ms")
+    print(f"   selector predict alone (warm caches) at {n} envs: {1e3 * t_lean:.2f} ms (SB3's "
+          f"generic predict {1e3 * t_generic:.2f} ms) of a closed-loop step's "
+          f"{1e3 * t_closed:.2f} ms")
 
 
 def batching_gain(base, config: TASTrainConfig, n: int, steps: int) -> None:

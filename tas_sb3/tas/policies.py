@@ -299,12 +299,9 @@ class CosineSelector(nn.Module):
         self.action_encoder = _mlp(layout.candidate_dim, hidden, activation, embed_dim)
 
     def forward(self, features: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
-        query = self.state_encoder(features)
+        query = self.state_encoder(features).unsqueeze(1)
         keys = self.action_encoder(candidates)
-        dots = (keys * query.unsqueeze(1)).sum(-1)
-        norms = torch.linalg.vector_norm(keys, dim=-1) * torch.linalg.vector_norm(
-            query, dim=-1, keepdim=True)
-        return dots / (norms.clamp_min(1e-12) * self.temperature)
+        return F.cosine_similarity(keys, query, dim=-1) / self.temperature
 
 
 class ImplicitMLPSelector(nn.Module):
