@@ -6,6 +6,7 @@ layout, so that ``tas-sb3 bc --env pusht-keypoints`` and ``tas-sb3 eval`` agree 
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import resources
@@ -15,16 +16,22 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from tas_sb3.data import load_pusht_demos
+from tas_sb3.data import ImageObsStore, load_pusht_demos, load_pusht_image_demos
 
-__all__ = ["TASKS", "Demos", "Task", "get_task", "load_npz_demos", "pusht_keypoint_obs"]
+__all__ = ["PUSHT_ZARR_ENV", "TASKS", "Demos", "Task", "get_task", "load_npz_demos",
+           "pusht_keypoint_obs"]
+
+#: Environment variable naming Diffusion Policy's PushT zarr store (``pusht_cchi_v7_replay.zarr``)
+#: for the tasks that need its images.
+PUSHT_ZARR_ENV = "TAS_SB3_PUSHT_ZARR"
 
 
 @dataclass(frozen=True)
 class Demos:
-    """Demonstrations as policy inputs: ``obs [N, *obs_shape]``, ``actions [N, A]``."""
+    """Demonstrations as policy inputs: ``obs [N, *obs_shape]`` (an array, or an
+    :class:`~tas_sb3.data.ImageObsStore` of image observations kept uint8), ``actions [N, A]``."""
 
-    obs: np.ndarray
+    obs: np.ndarray | ImageObsStore
     actions: np.ndarray
     episode_ends: np.ndarray
 
@@ -40,6 +47,9 @@ class Task:
     bc_defaults: dict[str, Any] = field(default_factory=dict)
     """``BCConfig`` fields ``tas-sb3 bc`` uses for this task unless ``--hyperparams`` says
     otherwise."""
+    load_demos_from: Callable[[Path], Demos] | None = None
+    """For a task whose demonstrations live outside the package: read them from a path
+    (``tas-sb3 bc --data``); ``load_demos`` then finds that path in an environment variable."""
 
     def make_env(self, **overrides: Any) -> gym.Env:
         import tas_sb3  # noqa: F401  (registers the env ids)
@@ -57,6 +67,20 @@ def pusht_keypoint_obs(keypoint: np.ndarray, state: np.ndarray) -> np.ndarray:
 def _pusht_keypoint_demos() -> Demos:
     ds = load_pusht_demos()
     return Demos(pusht_keypoint_obs(ds["keypoint"], ds["state"]), ds["action"], ds.episode_ends)
+
+
+def _pusht_image_demos_from(path: Path) -> Demos:
+    images, lowdim = load_pusht_image_demos(path)
+    return Demos(images, lowdim["action"], lowdim.episode_ends)
+
+
+def _pusht_image_demos() -> Demos:
+    path = os.environ.get(PUSHT_ZARR_ENV)
+    if not path:
+        raise FileNotFoundError(f"the pusht-image task reads its images from Diffusion Policy's "
+                                f"pusht_cchi_v7_replay.zarr, which does not ship with tas-sb3: "
+                                f"pass its path (tas-sb3 bc --data PATH) or set {PUSHT_ZARR_ENV}")
+    return _pusht_image_demos_from(Path(path))
 
 
 def load_npz_demos(path: str | Path) -> Demos:
@@ -83,6 +107,10 @@ def _bundled_demos(name: str) -> Callable[[], Demos]:
 TASKS: dict[str, Task] = {
     "pusht-keypoints": Task("pusht-keypoints", "tas_sb3/PushT-v0", _pusht_keypoint_demos,
                             {"obs_type": "keypoints"}),
+    # The 96 × 96 frame and the agent x, y in one flat Box (tas_sb3.data.PUSHT_IMAGE_LAYOUT).
+    "pusht-image": Task("pusht-image", "tas_sb3/PushT-v0", _pusht_image_demos,
+                        {"obs_type": "pixels_agent_pos_flat"},
+                        load_demos_from=_pusht_image_demos_from),
 }
 # MuJoCo assemblies: trained on noise-free demonstrations, evaluated clean and noisy.
 for _task, _env in (("peg-insertion", "PegInsertion"), ("peg-and-cap", "PegAndCap"),

@@ -8,6 +8,10 @@ episode; with l = 32 that drops the final pushes, and on PushT keypoints an MLP 
 (``pad_after=7``) succeeded 2% of the time open-loop after 10k steps, so the default keeps every
 window. Episodes are split into training and validation ones.
 
+Windows hold indices into the episodes' steps, and a batch is gathered and normalized when it is
+drawn: image observations stay uint8 in an :class:`~tas_sb3.data.ImageObsStore` (PushT's 25,650
+frames: 709 MB; all windows as normalized float32 would be 5.7 GB).
+
 A run folder holds::
 
     run.json          the task, architecture and both configs it was run with
@@ -39,6 +43,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from safetensors.torch import load_file, save_file
 
 from tas_sb3.chunking.policy import TorchChunkingPolicy
+from tas_sb3.data.image_obs import ImageObsStore
 
 __all__ = ["BCConfig", "BCWindows", "train_bc"]
 
@@ -105,7 +110,8 @@ class BCConfig:
 class BCWindows:
     """(observation history, action chunk) windows of a set of episodes, one per step.
 
-    :param obs: ``[N, *obs_shape]`` observations of all episodes, concatenated.
+    :param obs: ``[N, *obs_shape]`` observations of all episodes, concatenated, or an
+        :class:`~tas_sb3.data.ImageObsStore` of them (gathered per batch).
     :param actions: ``[N, action_dim]`` actions.
     :param episode_ends: exclusive end index of each episode.
     :param episodes: which episodes to draw windows from (all by default).
@@ -113,7 +119,8 @@ class BCWindows:
         short episode keeps at least its first window.
     """
 
-    def __init__(self, obs: np.ndarray, actions: np.ndarray, episode_ends: np.ndarray,
+    def __init__(self, obs: np.ndarray | ImageObsStore, actions: np.ndarray,
+                 episode_ends: np.ndarray,
                  obs_horizon: int, horizon: int, episodes: np.ndarray | None = None,
                  pad_after: int | None = None) -> None:
         ends = np.asarray(episode_ends, dtype=np.int64)
@@ -128,7 +135,8 @@ class BCWindows:
             obs_index.append(np.clip(t + np.arange(1 - obs_horizon, 1), s, e - 1))
             act_index.append(np.clip(t + np.arange(horizon), s, e - 1))
             episode.append(np.full(last - s, ep))
-        self.obs = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
+        self.obs = obs if isinstance(obs, ImageObsStore) else torch.from_numpy(
+            np.ascontiguousarray(obs, dtype=np.float32))
         self.actions = torch.from_numpy(np.ascontiguousarray(actions, dtype=np.float32))
         self.obs_index = torch.from_numpy(np.concatenate(obs_index))
         self.act_index = torch.from_numpy(np.concatenate(act_index))
@@ -140,7 +148,45 @@ class BCWindows:
 
     def get(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``obs [B, c, *obs_shape]``, ``actions [B, l, action_dim]`` for window indices."""
-        return self.obs[self.obs_index[index]], self.actions[self.act_index[index]]
+        return self.get_obs(index), self.actions[self.act_index[index]]
+
+    def get_obs(self, index: torch.Tensor) -> torch.Tensor:
+        """``obs [B, c, *obs_shape]`` float32 for window indices."""
+        rows = self.obs_index[index]
+        if isinstance(self.obs, ImageObsStore):
+            return torch.from_numpy(self.obs.take(rows.numpy()))
+        return self.obs[rows]
+
+    def references(self, columns: tuple[int, ...]) -> np.ndarray:
+        """``[len, 1, len(columns)]``: entries ``columns`` of every window's newest observation
+        (what ``relative_to_obs`` actions are predicted relative to)."""
+        newest = self.obs_index[:, -1].numpy()
+        if isinstance(self.obs, ImageObsStore):
+            size = self.obs.layout.image_size
+            if min(columns) < size:
+                raise ValueError(f"columns {columns} lie in the image; references are read from "
+                                 f"the state after it (>= {size})")
+            values = self.obs.state[newest][:, [c - size for c in columns]]
+        else:
+            values = self.obs[torch.from_numpy(newest)].flatten(1)[:, list(columns)].numpy()
+        return values[:, None, :]
+
+
+class _NormalizedWindows:
+    """Windows ``rows`` of ``windows`` as the policy trains on them: batches of normalized
+    ``obs [B, c, *obs_shape]`` and targets ``[B, l, action_dim]``, made when asked for."""
+
+    def __init__(self, windows: BCWindows, rows: torch.Tensor,
+                 policy: TorchChunkingPolicy) -> None:
+        self.windows, self.rows, self.policy = windows, rows, policy
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def batch(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        obs, actions = (x.numpy() for x in self.windows.get(self.rows[index]))
+        return (torch.from_numpy(self.policy.obs_normalizer.normalize(obs)),
+                torch.from_numpy(self.policy.normalize_chunk(obs, actions)))
 
 
 def split_episodes(n_episodes: int, val_fraction: float, seed: int) -> tuple[np.ndarray, ...]:
@@ -160,16 +206,16 @@ def _lr_at(step: int, cfg: BCConfig) -> float:
 
 
 @torch.no_grad()
-def _validate(policy: TorchChunkingPolicy, windows: tuple[torch.Tensor, torch.Tensor],
+def _validate(policy: TorchChunkingPolicy, windows: _NormalizedWindows,
               batch_size: int) -> dict[str, float]:
     """Mean loss terms and ``mse`` of the test-time prediction (``sample``) over all windows."""
     was_training = policy.training
     policy.eval()
     sums: dict[str, float] = {}
-    n = len(windows[0])
+    n = len(windows)
     for start in range(0, n, batch_size):
         index = torch.arange(start, min(start + batch_size, n))
-        obs, actions = windows[0][index], windows[1][index]
+        obs, actions = windows.batch(index)
         terms = {k: v.item() for k, v in policy.loss(obs, actions).items()}
         terms["mse"] = torch.mean((policy.sample(obs) - actions) ** 2).item()
         for k, v in terms.items():
@@ -216,7 +262,7 @@ def _latest_checkpoint(out: Path) -> Path | None:
     return found[-1] if found else None
 
 
-def train_bc(policy: TorchChunkingPolicy, obs: np.ndarray, actions: np.ndarray,
+def train_bc(policy: TorchChunkingPolicy, obs: np.ndarray | ImageObsStore, actions: np.ndarray,
              episode_ends: np.ndarray, cfg: BCConfig, out: str | Path, *,
              resume: bool = False, run_info: dict[str, Any] | None = None,
              console: Console | None = None) -> TorchChunkingPolicy:
@@ -225,7 +271,8 @@ def train_bc(policy: TorchChunkingPolicy, obs: np.ndarray, actions: np.ndarray,
     The policy's normalizers are refit to ``obs`` and ``actions`` (all episodes) first.
 
     :param policy: a freshly built policy of any architecture.
-    :param obs: ``[N, *obs_shape]`` observations, episodes concatenated.
+    :param obs: ``[N, *obs_shape]`` observations, episodes concatenated, or an
+        :class:`~tas_sb3.data.ImageObsStore` of image observations (kept uint8).
     :param actions: ``[N, action_dim]`` actions in env units.
     :param episode_ends: exclusive end index of each episode.
     :param cfg: the hyperparameters.
@@ -241,15 +288,19 @@ def train_bc(policy: TorchChunkingPolicy, obs: np.ndarray, actions: np.ndarray,
 
     windows = BCWindows(obs, actions, episode_ends, policy.obs_horizon, policy.horizon,
                         pad_after=cfg.pad_after)
-    obs_w, act_w = (x.numpy() for x in windows.get(torch.arange(len(windows))))
-    policy.fit_normalizers(obs, actions, obs_w, act_w, cfg.obs_min_span)
-    # Normalized once up front: a step then only indexes two dense tensors.
-    obs_wn = torch.from_numpy(policy.obs_normalizer.normalize(obs_w))
-    target_w = torch.from_numpy(policy.normalize_chunk(obs_w, act_w))
+    act_w = windows.actions[windows.act_index].numpy()
+    columns = policy.config.relative_to_obs
+    policy.fit_normalizers_to_references(
+        obs, actions, None if columns is None else windows.references(columns), act_w,
+        cfg.obs_min_span)
     train_eps, val_eps = split_episodes(len(episode_ends), cfg.val_fraction, cfg.seed)
     is_train = torch.from_numpy(np.isin(windows.episode, train_eps))
-    train = (obs_wn[is_train], target_w[is_train])
-    val = (obs_wn[~is_train], target_w[~is_train]) if len(val_eps) else None
+    train = _NormalizedWindows(windows, torch.nonzero(is_train)[:, 0], policy)
+    val = _NormalizedWindows(windows, torch.nonzero(~is_train)[:, 0], policy) \
+        if len(val_eps) else None
+    # Validation batches of at most ~4M observation entries: 1,024 low-dim windows, a few
+    # dozen image windows (whose activations would otherwise take gigabytes).
+    val_batch = max(1, min(1024, (1 << 22) // (policy.obs_horizon * policy.config.obs_dim)))
 
     optimizer = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     ema = copy.deepcopy(policy) if cfg.ema_decay is not None else policy
@@ -296,8 +347,8 @@ def train_bc(policy: TorchChunkingPolicy, obs: np.ndarray, actions: np.ndarray,
             lr = _lr_at(step, cfg)
             for group in optimizer.param_groups:
                 group["lr"] = lr
-            index = torch.randint(len(train[0]), (cfg.batch_size,), generator=generator)
-            obs_b, act_b = train[0][index], train[1][index]
+            index = torch.randint(len(train), (cfg.batch_size,), generator=generator)
+            obs_b, act_b = train.batch(index)
             if cfg.obs_noise > 0:
                 obs_b = obs_b + cfg.obs_noise * torch.randn(obs_b.shape, generator=generator)
             terms = policy.loss(obs_b, act_b)
@@ -319,7 +370,7 @@ def train_bc(policy: TorchChunkingPolicy, obs: np.ndarray, actions: np.ndarray,
                 record = {"step": step, "lr": lr, "train_loss": running,
                           "wall_time_s": round(elapsed, 1)}
                 if val is not None:
-                    val_terms = _validate(ema, val, 1024)
+                    val_terms = _validate(ema, val, val_batch)
                     record.update({f"val_{k}": v for k, v in val_terms.items()})
                     if val_terms["mse"] < best["mse"]:
                         best = {"step": step, "mse": val_terms["mse"]}

@@ -23,6 +23,12 @@ offsets from those values of the newest observation, normalized per chunk positi
 (``offset_normalizer``, shape ``[l, action_dim]``): the first actions of a chunk then get the
 fine resolution that absolute targets in ``[0, 512]`` lack. ``action_normalizer`` still holds
 the bounds of absolute actions, which is what TAS measures candidates in.
+
+With ``image_shape`` set, each observation is a flat image observation
+(:class:`~tas_sb3.data.ImageObsLayout`: the image, then a low-dim state). Its normalizer maps
+pixels from the fixed range [0, 255] and fits only the state's bounds: per-pixel bounds would
+turn pixels that barely vary in the demonstrations into noise amplifiers. Architectures that
+read images set ``supports_images``.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ from __future__ import annotations
 import abc
 import dataclasses
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -42,6 +49,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from tas_sb3.chunking.base import MinMaxNormalizer, as_numpy, check_chunk
+from tas_sb3.data.image_obs import ImageObsLayout, ImageObsStore
 
 __all__ = [
     "ARCHITECTURES",
@@ -49,6 +57,7 @@ __all__ = [
     "ChunkingConfig",
     "TorchChunkingPolicy",
     "available_checkpoints",
+    "fit_obs_normalizer",
     "load_chunking_policy",
 ]
 
@@ -82,6 +91,9 @@ class ChunkingConfig:
     relative_to_obs: tuple[int, ...] | None = None
     """Indices into the flattened observation that actions are predicted relative to, one per
     action dimension (PushT keypoints: ``(18, 19)``, the agent); ``None``: absolute actions."""
+    image_shape: tuple[int, ...] | None = None
+    """``(H, W, C)`` of the image at the front of each flat observation (PushT images:
+    ``(96, 96, 3)``, see :class:`~tas_sb3.data.ImageObsLayout`); ``None``: no image."""
 
     def __post_init__(self) -> None:
         self.obs_shape = tuple(self.obs_shape)
@@ -98,10 +110,28 @@ class ChunkingConfig:
                     isinstance(i, int) and 0 <= i < self.obs_dim for i in self.relative_to_obs):
                 raise ValueError(f"relative_to_obs must hold action_dim={self.action_dim} "
                                  f"indices in [0, {self.obs_dim}), got {self.relative_to_obs!r}")
+        if self.image_shape is not None:
+            self.image_shape = tuple(self.image_shape)
+            size = int(np.prod(self.image_shape)) if len(self.image_shape) == 3 else 0
+            if len(self.obs_shape) != 1 or not size or size > self.obs_dim:
+                raise ValueError(f"image_shape {self.image_shape} needs a flat obs_shape "
+                                 f"(image, then state) of at least H·W·C entries, got "
+                                 f"obs_shape {self.obs_shape}")
+            ImageObsLayout(self.image_shape, self.obs_dim - size)  # validates the ints
+            if self.relative_to_obs is not None and min(self.relative_to_obs) < size:
+                raise ValueError(f"relative_to_obs {self.relative_to_obs} must index the state "
+                                 f"after the image, i.e. be >= {size}")
 
     @property
     def obs_dim(self) -> int:
         return int(np.prod(self.obs_shape))
+
+    @property
+    def image_layout(self) -> ImageObsLayout | None:
+        """How an observation splits into image and state; ``None`` without an image."""
+        if self.image_shape is None:
+            return None
+        return ImageObsLayout(self.image_shape, self.obs_dim - int(np.prod(self.image_shape)))
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -128,6 +158,8 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
 
     arch: ClassVar[str]
     config_class: ClassVar[type[ChunkingConfig]]
+    supports_images: ClassVar[bool] = False
+    """Whether the architecture reads ``image_shape`` observations."""
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -141,6 +173,10 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
         if not isinstance(config, self.config_class):
             raise TypeError(f"{type(self).__name__} needs a {self.config_class.__name__}, "
                             f"got {type(config).__name__}")
+        if config.image_shape is not None and not self.supports_images:
+            supported = sorted(a for a, c in ARCHITECTURES.items() if c.supports_images)
+            raise ValueError(f"the {self.arch!r} architecture does not read image observations "
+                             f"(image_shape {config.image_shape}); use one of {supported}")
         if obs_normalizer.low.shape != config.obs_shape:
             raise ValueError(f"obs_normalizer has shape {obs_normalizer.low.shape}, "
                              f"config.obs_shape is {config.obs_shape}")
@@ -187,18 +223,28 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
         Inputs may be numpy or torch; the result is numpy float32 in env action units.
         """
         obs = self._check_obs(as_numpy(obs_history))
+        chunk_n = self._run_frozen(self.sample, obs)
+        return check_chunk(self.unnormalize_chunk(obs, chunk_n), obs.shape[0], self.horizon,
+                           self.action_dim)
+
+    def run_frozen(self, fn: Callable[[torch.Tensor], torch.Tensor],
+                   obs_history: Any) -> np.ndarray:
+        """``fn`` of the normalized ``[B, c, *obs_shape]`` observations, run as
+        :meth:`predict_chunk` runs :meth:`sample` (eval mode, inference mode, numpy out)."""
+        return self._run_frozen(fn, self._check_obs(as_numpy(obs_history)))
+
+    def _run_frozen(self, fn: Callable[[torch.Tensor], torch.Tensor],
+                    obs: np.ndarray) -> np.ndarray:
         obs_n = torch.from_numpy(self.obs_normalizer.normalize(obs))
         was_training = self.training
         if was_training:  # eval() walks every submodule: only when there is something to switch
             self.eval()
         try:
             with torch.inference_mode():
-                chunk_n = self.sample(obs_n).numpy()
+                return fn(obs_n).numpy()
         finally:
             if was_training:
                 self.train()
-        return check_chunk(self.unnormalize_chunk(obs, chunk_n), obs.shape[0], self.horizon,
-                           self.action_dim)
 
     # --- normalization ----------------------------------------------------------------------
 
@@ -221,13 +267,23 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
 
     def fit_normalizers(self, obs: np.ndarray, actions: np.ndarray, obs_windows: np.ndarray,
                         action_windows: np.ndarray, obs_min_span: float = 0.0) -> None:
-        """Refit all bounds: per step (``obs``, ``actions``) and per window (the offsets);
-        ``obs_min_span``: see :meth:`MinMaxNormalizer.fit`."""
-        self.obs_normalizer = MinMaxNormalizer.fit(obs, obs_min_span)
+        """Refit all bounds: per step (``obs``, ``actions``) and per window (the offsets, from
+        the windows' histories ``obs_windows``); ``obs_min_span``: see
+        :meth:`MinMaxNormalizer.fit`."""
+        self.fit_normalizers_to_references(obs, actions, self._reference(obs_windows),
+                                           action_windows, obs_min_span)
+
+    def fit_normalizers_to_references(self, obs: np.ndarray | ImageObsStore,
+                                      actions: np.ndarray, references: np.ndarray | None,
+                                      action_windows: np.ndarray,
+                                      obs_min_span: float = 0.0) -> None:
+        """:meth:`fit_normalizers` given only what the offsets need of each window's history,
+        ``references [B, 1, action_dim]`` (the newest ``relative_to_obs`` entries; ``None``
+        without ``relative_to_obs``): image windows are too large to gather all at once."""
+        self.obs_normalizer = fit_obs_normalizer(obs, self.config.image_shape, obs_min_span)
         self.action_normalizer = MinMaxNormalizer.fit(actions)
         if self.offset_normalizer is not None:
-            self.offset_normalizer = MinMaxNormalizer.fit(
-                action_windows - self._reference(obs_windows))
+            self.offset_normalizer = MinMaxNormalizer.fit(action_windows - references)
 
     def _check_obs(self, obs: np.ndarray) -> np.ndarray:
         expected = (self.obs_horizon, *self.config.obs_shape)
@@ -283,6 +339,25 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
         if not isinstance(policy, cls):
             raise ValueError(f"{path} holds a {policy.arch!r} policy, not a {cls.__name__}")
         return policy
+
+
+def fit_obs_normalizer(obs: np.ndarray | ImageObsStore, image_shape: tuple[int, ...] | None,
+                       min_span: float = 0.0) -> MinMaxNormalizer:
+    """Bounds of ``[N, *obs_shape]`` observations (see :meth:`MinMaxNormalizer.fit`); with
+    ``image_shape`` the image entries get [0, 255] and only the state after them is fitted."""
+    if image_shape is None:
+        if isinstance(obs, ImageObsStore):
+            raise ValueError("image observations (an ImageObsStore) need a config with "
+                             "image_shape set")
+        return MinMaxNormalizer.fit(obs, min_span)
+    size = int(np.prod(image_shape))
+    if isinstance(obs, ImageObsStore) and obs.layout.image_shape != tuple(image_shape):
+        raise ValueError(f"the observations hold {obs.layout.image_shape} images, the config's "
+                         f"image_shape is {tuple(image_shape)}")
+    state = obs.state if isinstance(obs, ImageObsStore) else np.asarray(obs)[:, size:]
+    fitted = MinMaxNormalizer.fit(state, min_span)
+    return MinMaxNormalizer(np.concatenate([np.zeros(size, np.float32), fitted.low]),
+                            np.concatenate([np.full(size, 255.0, np.float32), fitted.high]))
 
 
 def _load_checkpoint(path: Path) -> TorchChunkingPolicy:

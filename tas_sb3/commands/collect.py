@@ -21,7 +21,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                               description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     from tas_sb3.tasks import TASKS
 
-    collectors = [name for name in TASKS if name != "pusht-keypoints"]
+    collectors = [name for name in TASKS if not name.startswith("pusht-")]  # human demos
     p.add_argument("--env", required=True, choices=collectors,
                    help="an assembly task (the -noisy variants show the demonstrator noise)")
     p.add_argument("--episodes", type=int, default=50)

@@ -2,8 +2,8 @@
 
 The low-dimensional part — states, keypoints, actions, contact counts and episode ends of all 206
 demonstrations — ships inside the package (``assets/pusht_demos_lowdim.npz``), so that training a
-keypoint base policy works offline. The images stay in the original zarr store; read them with
-:class:`tas_sb3.data.ReplayBuffer` and a path.
+keypoint base policy works offline. The images stay in the original zarr store:
+:func:`load_pusht_image_demos` streams them from a path into uint8.
 """
 
 from __future__ import annotations
@@ -14,9 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
+from tas_sb3.data.image_obs import PUSHT_IMAGE_LAYOUT, ImageObsStore
 from tas_sb3.data.zarr_replay import ReplayBuffer
 
-__all__ = ["LOWDIM_KEYS", "EpisodeDataset", "export_pusht_lowdim", "load_pusht_demos"]
+__all__ = ["LOWDIM_KEYS", "EpisodeDataset", "export_pusht_lowdim", "load_pusht_demos",
+           "load_pusht_image_demos"]
 
 LOWDIM_KEYS = ("state", "keypoint", "action", "n_contacts")
 _ASSET = "pusht_demos_lowdim.npz"
@@ -74,6 +76,32 @@ def load_pusht_demos(path: str | Path | None = None) -> EpisodeDataset:
     if missing:
         raise KeyError(f"{path} lacks data/{missing}; PushT demos need {list(LOWDIM_KEYS)}")
     return EpisodeDataset({k: buf[k].astype(np.float32) for k in LOWDIM_KEYS}, buf.episode_ends)
+
+
+def load_pusht_image_demos(path: str | Path) -> tuple[ImageObsStore, EpisodeDataset]:
+    """The PushT demonstrations with their images, read from Diffusion Policy's zarr store.
+
+    :param path: the ``.zarr`` replay buffer (``pusht_cchi_v7_replay.zarr``).
+    :return: the image observations (``PUSHT_IMAGE_LAYOUT``: the 96 × 96 RGB frame, streamed
+        block by block into uint8, and the agent x, y) and the low-dim keys as
+        :func:`load_pusht_demos` gives them.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"PushT image demonstrations not found: {path} (Diffusion "
+                                "Policy's pusht_cchi_v7_replay.zarr)")
+    buf = ReplayBuffer(path)
+    missing = [k for k in ("img", *LOWDIM_KEYS) if k not in buf.keys]
+    if missing:
+        raise KeyError(f"{path} lacks data/{missing}; PushT image demos need "
+                       f"{['img', *LOWDIM_KEYS]}")
+    shape = tuple(buf.array("img").shape[1:])
+    if shape != PUSHT_IMAGE_LAYOUT.image_shape:
+        raise ValueError(f"{path}: data/img holds {shape} frames, PushT's are "
+                         f"{PUSHT_IMAGE_LAYOUT.image_shape}")
+    lowdim = EpisodeDataset({k: buf[k].astype(np.float32) for k in LOWDIM_KEYS},
+                            buf.episode_ends)
+    return ImageObsStore(buf.read_uint8("img"), lowdim["state"][:, :2]), lowdim
 
 
 def export_pusht_lowdim(zarr_path: str | Path, out_path: str | Path) -> Path:

@@ -103,6 +103,16 @@ class ReplayBuffer:
             block = np.asarray(arr[start : start + rows])
             yield start, _convert(block, np.dtype(dtype))
 
+    def read_uint8(self, key: str) -> np.ndarray:
+        """All of ``data/<key>`` as one ``uint8`` array, filled block by block (see
+        :meth:`iter_chunks`): a float32 image array is never held whole, so the peak is the
+        uint8 result plus one block (PushT's images: 709 MB instead of 2.8 GB)."""
+        arr = self.array(key)
+        out = np.empty(arr.shape, dtype=np.uint8)
+        for start, block in self.iter_chunks(key, dtype=np.uint8):
+            out[start : start + len(block)] = block
+        return out
+
     def read_rows(self, key: str, index: np.ndarray, dtype: np.dtype | type | None = None):
         """Rows ``index`` (any order) of ``data/<key>``, optionally converted to ``dtype``."""
         block = np.asarray(self.array(key).get_orthogonal_selection((np.asarray(index),)))

@@ -19,6 +19,7 @@ import pymunk
 from gymnasium import spaces
 from pymunk._chipmunk import lib as _chipmunk
 
+from tas_sb3.data.image_obs import PUSHT_IMAGE_LAYOUT
 from tas_sb3.envs.pusht_geometry import (
     BAR_BOX,
     BLOCK_CENTER_OF_GRAVITY,
@@ -33,7 +34,7 @@ from tas_sb3.envs.pusht_render import CANVAS, PushTRenderer
 
 __all__ = ["OBS_TYPES", "PushTEnv", "replay_open_loop"]
 
-OBS_TYPES = ("state", "keypoints", "pixels", "pixels_agent_pos")
+OBS_TYPES = ("state", "keypoints", "pixels", "pixels_agent_pos", "pixels_agent_pos_flat")
 
 _SIM_DT = 0.01  # physics at 100 Hz
 _SUBSTEPS = 10  # control at 10 Hz
@@ -64,7 +65,9 @@ class PushTEnv(gym.Env):
     :param obs_type: ``"state"`` — Box(5): agent x, y, block x, y, angle (mod 2π, as in the
         original); ``"keypoints"`` — Box(20): the 9 block keypoints (x, y) flattened, then agent
         x, y; ``"pixels"`` — Box(96, 96, 3) uint8, the original's image; ``"pixels_agent_pos"`` —
-        Dict(pixels, agent_pos).
+        Dict(pixels, agent_pos); ``"pixels_agent_pos_flat"`` — the same two in one float32
+        Box(27650): the image (HWC, 0–255) then agent x, y, as TAS needs one Box
+        (:data:`tas_sb3.data.PUSHT_IMAGE_LAYOUT`).
     :param render_mode: ``None`` or ``"rgb_array"``: :meth:`render` returns the 512 × 512 canvas
         the original drew before shrinking it to the 96 × 96 observation.
 
@@ -222,6 +225,8 @@ class PushTEnv(gym.Env):
         pixels = self._pixels.render((self._px, self._py), (bx, by, angle))
         if self.obs_type == "pixels":
             return pixels
+        if self.obs_type == "pixels_agent_pos_flat":
+            return PUSHT_IMAGE_LAYOUT.join(pixels, np.array((self._px, self._py)))
         return {"pixels": pixels, "agent_pos": np.array((self._px, self._py), dtype=np.float32)}
 
     def _info(self, cov: float) -> dict[str, Any]:
@@ -274,6 +279,8 @@ def _observation_space(obs_type: str) -> spaces.Space:
         return spaces.Box(-np.inf, np.inf, shape=(20,), dtype=np.float32)
     if obs_type == "pixels":
         return pixels
+    if obs_type == "pixels_agent_pos_flat":
+        return PUSHT_IMAGE_LAYOUT.space()
     return spaces.Dict({"pixels": pixels, "agent_pos": agent_pos})
 
 
