@@ -1,0 +1,227 @@
+"""Image PushT: the flat observation layout, the CNN encoder, the image MLP, streaming the
+zarr images as uint8, the ``pusht-image`` task and TAS on an image base."""
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from rich.console import Console
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+import tas_sb3  # noqa: F401  (registers the envs)
+from tas_sb3.chunking import (
+    DiffusionConfig,
+    MinMaxNormalizer,
+    MLPConfig,
+    MLPPolicy,
+    load_chunking_policy,
+)
+from tas_sb3.chunking.bc import BCConfig, BCWindows, train_bc
+from tas_sb3.chunking.policy import fit_obs_normalizer
+from tas_sb3.chunking.vision import ImageEncoder, crop_images
+from tas_sb3.cli import main
+from tas_sb3.data import PUSHT_IMAGE_LAYOUT, ImageObsStore, ReplayBuffer, load_pusht_image_demos
+from tas_sb3.envs.pusht_render import PushTRenderer
+from tas_sb3.tas import TASVecEnvWrapper
+from tas_sb3.tasks import PUSHT_ZARR_ENV
+
+ZARR = Path(__file__).resolve().parents[1].parent / "shared/data/pusht/pusht_cchi_v7_replay.zarr"
+needs_zarr = pytest.mark.skipif(not ZARR.exists(), reason=f"{ZARR} not present")
+OBS_DIM = PUSHT_IMAGE_LAYOUT.size
+# A CPU-cheap encoder for tests; the defaults are what a real run uses.
+TINY = {"obs_shape": (OBS_DIM,), "image_shape": (96, 96, 3), "horizon": 4,
+        "hidden_dims": (64, 64), "dropout": 0.0, "encoder_channels": (8, 16, 16, 16),
+        "image_features": 16, "crop_size": 88}
+
+
+def rendered_frames(n: int, seed: int = 0) -> tuple[ImageObsStore, np.ndarray]:
+    """``n`` PushT frames of random scenes drawn by the env's renderer, and each block's x, y
+    (which only the image shows: the agent is placed independently)."""
+    rng = np.random.default_rng(seed)
+    renderer = PushTRenderer(96)
+    agents = rng.uniform(50, 450, size=(n, 2))
+    blocks = np.column_stack([rng.uniform(150, 350, size=(n, 2)), rng.uniform(-np.pi, np.pi, n)])
+    images = np.stack([renderer.render(tuple(a), tuple(b))
+                       for a, b in zip(agents, blocks, strict=True)])
+    return ImageObsStore(images, agents), blocks[:, :2].astype(np.float32)
+
+
+def tiny_policy(seed: int = 0, **overrides) -> MLPPolicy:
+    torch.manual_seed(seed)
+    config = MLPConfig(**{**TINY, **overrides})
+    store, _ = rendered_frames(8)
+    return MLPPolicy(config, fit_obs_normalizer(store, config.image_shape),
+                     MinMaxNormalizer(np.zeros(2), np.full(2, 512.0)))
+
+
+def write_replay(path: Path, img: np.ndarray, episode_ends: np.ndarray, rows: int) -> None:
+    """A Diffusion-Policy-style zarr store with PushT's keys, images chunked ``rows`` rows."""
+    import zarr
+
+    n = len(img)
+    root = zarr.open_group(str(path), mode="w", zarr_format=2)
+    rng = np.random.default_rng(0)
+    arrays = {"img": img, "state": rng.uniform(0, 512, (n, 5)),
+              "keypoint": rng.uniform(0, 512, (n, 9, 2)), "action": rng.uniform(0, 512, (n, 2)),
+              "n_contacts": np.zeros((n, 1))}
+    for key, value in arrays.items():
+        value = value.astype(np.float32)
+        array = root.create_array(f"data/{key}", shape=value.shape, dtype=np.float32,
+                                  chunks=(rows, *value.shape[1:]))
+        array[:] = value
+    ends = root.create_array("meta/episode_ends", shape=episode_ends.shape, dtype=np.int64)
+    ends[:] = episode_ends
+
+
+def test_flat_obs_is_the_image_then_the_agent():
+    flat = gym.make("tas_sb3/PushT-v0", obs_type="pixels_agent_pos_flat")
+    parts = gym.make("tas_sb3/PushT-v0", obs_type="pixels_agent_pos")
+    assert isinstance(flat.observation_space, gym.spaces.Box)
+    assert flat.observation_space.shape == (96 * 96 * 3 + 2,)
+    obs, _ = flat.reset(seed=3)
+    ref, _ = parts.reset(seed=3)
+    assert obs.dtype == np.float32 and obs in flat.observation_space
+    np.testing.assert_array_equal(obs, PUSHT_IMAGE_LAYOUT.join(ref["pixels"], ref["agent_pos"]))
+    images, state = PUSHT_IMAGE_LAYOUT.split(torch.from_numpy(obs))
+    np.testing.assert_array_equal(images.numpy(), ref["pixels"])
+    np.testing.assert_array_equal(state.numpy(), ref["agent_pos"])
+    store = ImageObsStore(ref["pixels"][None], ref["agent_pos"][None])
+    np.testing.assert_array_equal(store.take(np.zeros((1, 2), dtype=int))[0, 1], obs)
+    with pytest.raises(TypeError, match="uint8"):
+        ImageObsStore(ref["pixels"][None].astype(np.float32), ref["agent_pos"][None])
+
+
+def test_crops_random_in_training_centre_in_eval():
+    images = torch.arange(2 * 6 * 6).float().reshape(2, 6, 6, 1).repeat(8, 1, 1, 1)
+    centre = crop_images(images, 4, random=False)
+    torch.testing.assert_close(centre, images[:, 1:5, 1:5])
+    crops = crop_images(images, 4, random=True, generator=torch.Generator().manual_seed(0))
+    offsets = set()
+    for crop, image in zip(crops, images, strict=True):
+        # Each crop is a 4 × 4 window of its own image: its corner tells the offset.
+        top, left = divmod(int(crop[0, 0, 0] - image[0, 0, 0]), 6)
+        torch.testing.assert_close(crop, image[top:top + 4, left:left + 4])
+        offsets.add((top, left))
+    assert len(offsets) > 1
+    with pytest.raises(ValueError, match="exceeds"):
+        crop_images(images, 7, random=False)
+
+    encoder = ImageEncoder((96, 96, 3), (8, 16, 16, 16), out_dim=12, crop_size=84)
+    frames = torch.rand(3, 96, 96, 3) * 2 - 1
+    assert encoder(frames).shape == (3, 12)
+    encoder.eval()
+    torch.testing.assert_close(encoder(frames), encoder(frames))
+    encoder.train()
+    assert not torch.allclose(encoder(frames), encoder(frames))
+
+
+def test_image_mlp_protocol_encode_and_checkpoint(tmp_path):
+    policy = tiny_policy(obs_horizon=2).eval()
+    store, _ = rendered_frames(6, seed=1)
+    obs = store.take(np.arange(6).reshape(3, 2))
+    chunk = policy.predict_chunk(obs)
+    assert chunk.shape == (3, 4, 2) and chunk.dtype == np.float32
+    features = policy.encode(obs)
+    assert features.shape == (3, 2 * (16 + 2))
+    # The normalizer maps pixels from [0, 255] and fits only the agent's bounds.
+    np.testing.assert_array_equal(policy.obs_normalizer.high[:5], 255.0)
+    fitted_to = rendered_frames(8)[0].state                 # what tiny_policy fits
+    np.testing.assert_array_equal(policy.obs_normalizer.low[-2:], fitted_to.min(0))
+    loaded = load_chunking_policy(policy.save(tmp_path / "img"))
+    assert loaded.config == policy.config and loaded.config.image_shape == (96, 96, 3)
+    np.testing.assert_array_equal(loaded.predict_chunk(obs), chunk)
+    np.testing.assert_array_equal(loaded.encode(obs), features)
+    assert not hasattr(MLPPolicy(MLPConfig(obs_shape=(20,)), MinMaxNormalizer.fit(np.eye(20)),
+                                 MinMaxNormalizer.fit(np.eye(2))), "encode")
+
+
+def test_image_config_is_validated():
+    with pytest.raises(ValueError, match="crop_size"):
+        MLPConfig(**{**TINY, "crop_size": 97})
+    with pytest.raises(ValueError, match="relative_to_obs"):
+        MLPConfig(**TINY, relative_to_obs=(0, 1))
+    with pytest.raises(ValueError, match="image_shape"):
+        MLPConfig(**{**TINY, "obs_shape": (100,)})
+    config = MLPConfig(**TINY, relative_to_obs=(OBS_DIM - 2, OBS_DIM - 1))
+    assert config.image_layout.state_dim == 2
+    norm = MinMaxNormalizer(np.zeros(OBS_DIM), np.ones(OBS_DIM))
+    with pytest.raises(ValueError, match="does not read image"):
+        from tas_sb3.chunking import DiffusionPolicy
+
+        DiffusionPolicy(DiffusionConfig(obs_shape=(OBS_DIM,), image_shape=(96, 96, 3)), norm,
+                        MinMaxNormalizer(np.zeros(2), np.ones(2)))
+
+
+def test_image_mlp_overfits_rendered_frames(tmp_path):
+    store, targets = rendered_frames(32)
+    policy = tiny_policy(obs_horizon=1)
+    cfg = BCConfig(steps=250, batch_size=32, lr=2e-3, warmup_steps=20, ema_decay=None,
+                   val_fraction=0.0, eval_every=250, checkpoint_every=250, early_step=250)
+    # One frame per episode: its chunk repeats the block position, which only the image shows.
+    trained = train_bc(policy, store, targets, np.arange(1, 33), cfg, tmp_path,
+                       console=Console(quiet=True))
+    chunks = trained.predict_chunk(store.take(np.arange(32)[:, None]))
+    error = np.abs(chunks - targets[:, None, :]).mean() / 200.0   # of the 200 px block range
+    assert error < 0.05, error        # predicting the mean block position: ~0.25
+
+
+def test_streaming_loader_rounds_to_uint8(tmp_path):
+    rng = np.random.default_rng(0)
+    img = rng.uniform(0, 255, size=(12, 96, 96, 3)).astype(np.float32)
+    img[0, 0, 0] = (-3.0, 254.7, 12.5)                  # clipped, rounded, round-half-even
+    write_replay(tmp_path / "demo.zarr", img, np.array([5, 12]), rows=5)
+    store, lowdim = load_pusht_image_demos(tmp_path / "demo.zarr")
+    assert store.images.dtype == np.uint8 and store.images.shape == (12, 96, 96, 3)
+    np.testing.assert_array_equal(store.images, np.clip(np.rint(img), 0, 255).astype(np.uint8))
+    np.testing.assert_array_equal(store.state, lowdim["state"][:, :2])
+    np.testing.assert_array_equal(ReplayBuffer(tmp_path / "demo.zarr").read_uint8("img"),
+                                  store.images)
+    windows = BCWindows(store, lowdim["action"], lowdim.episode_ends, obs_horizon=2, horizon=3)
+    obs, _ = windows.get(torch.tensor([0, 6]))
+    assert obs.dtype == torch.float32 and obs.shape == (2, 2, OBS_DIM)
+    np.testing.assert_array_equal(obs[1, 0].numpy(), store.take(np.array(5)))  # clamped start
+
+
+@needs_zarr
+def test_env_renders_the_recorded_images():
+    buf = ReplayBuffer(ZARR)
+    rows = np.array([0, 4000, 25000])
+    images = buf.read_rows("img", rows, dtype=np.uint8)
+    states = buf.read_rows("state", rows)
+    env = gym.make("tas_sb3/PushT-v0", obs_type="pixels_agent_pos_flat")
+    for image, state in zip(images, states, strict=True):
+        obs, _ = env.reset(options={"reset_to_state": state})
+        np.testing.assert_array_equal(obs, PUSHT_IMAGE_LAYOUT.join(image, state[:2]))
+
+
+def test_bc_command_trains_pusht_image(tmp_path, monkeypatch):
+    monkeypatch.delenv(PUSHT_ZARR_ENV, raising=False)
+    with pytest.raises(SystemExit, match=PUSHT_ZARR_ENV):
+        main(["bc", "--env", "pusht-image", "--arch", "mlp", "--steps", "2"])
+    store, _ = rendered_frames(10)
+    write_replay(tmp_path / "demo.zarr", store.images.astype(np.float32), np.array([4, 10]),
+                 rows=4)
+    out = tmp_path / "run"
+    rc = main(["bc", "--env", "pusht-image", "--arch", "mlp", "--steps", "2", "--out", str(out),
+               "--data", str(tmp_path / "demo.zarr"), "--hyperparams", "hidden_dims:[32]",
+               "encoder_channels:[8, 8]", "batch_size:4", "eval_every:2", "early_step:1",
+               "val_fraction:0"])
+    assert rc == 0
+    policy = load_chunking_policy(out / "policy")
+    assert policy.metadata["task"] == "pusht-image" and policy.config.image_shape == (96, 96, 3)
+
+
+def test_tas_vec_wrapper_observes_image_features():
+    policy = tiny_policy(obs_horizon=2).eval()
+    venv = DummyVecEnv([lambda: gym.make("tas_sb3/PushT-v0", obs_type="pixels_agent_pos_flat")
+                        for _ in range(2)])
+    env = TASVecEnvWrapper(venv, policy, k=4)
+    assert env.observation_space["obs"].shape == (2 * (16 + 2),)
+    env.seed(0)
+    obs = env.reset()
+    assert obs["obs"].shape == (2, 36) and obs["candidates"].shape == (2, 4, 2)
+    obs, reward, _, info = env.step(np.array([0, 0]))
+    assert obs["obs"].shape == (2, 36) and np.all(np.isfinite(obs["obs"]))
+    assert reward.shape == (2,) and info[0]["tas_index"] == 0
