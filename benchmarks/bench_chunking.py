@@ -2,18 +2,26 @@
 
     .venv/bin/python benchmarks/bench_chunking.py [--archs mlp cvae] [--threads 1]
     .venv/bin/python benchmarks/bench_chunking.py --archs --checkpoints peg-insertion-diffusion
+    .venv/bin/python benchmarks/bench_chunking.py --archs --image-zarr .../pusht_cchi_v7_replay.zarr
 
 Each architecture uses its default (paper) config on PushT keypoints (obs 20, c = 2); the
 diffusion policy is timed once per DDIM step count (``--diffusion-steps``). The latency is the
 median wall time of one call (numpy in, numpy out). The BC memory is the peak
 resident set size of a fresh process that loads the demonstrations and trains ``--bc-steps``
 steps at batch 256.
+
+With ``--image-zarr`` (default ``$TAS_SB3_PUSHT_ZARR``) the image MLP (default config, PushT's
+96 × 96 frames + agent x, y) is measured too: ``predict_chunk`` latency at batch 1 and 64, and
+the peak RSS of a fresh process that streams the 25,650 frames into uint8 and trains
+``--image-bc-steps`` steps at ``--image-batch`` against the 4 GB goal (the float32 images alone
+would be 2.8 GB).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -22,7 +30,15 @@ import time
 import numpy as np
 import torch
 
-from tas_sb3.chunking import ARCHITECTURES, MinMaxNormalizer, load_chunking_policy
+from tas_sb3.chunking import (
+    ARCHITECTURES,
+    MinMaxNormalizer,
+    MLPConfig,
+    MLPPolicy,
+    load_chunking_policy,
+)
+from tas_sb3.data import PUSHT_IMAGE_LAYOUT
+from tas_sb3.tasks import PUSHT_ZARR_ENV
 
 _BC_CHILD = """
 import resource, sys, tempfile, torch
@@ -41,6 +57,44 @@ with tempfile.TemporaryDirectory() as out:
              console=Console(quiet=True))
 print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
 """
+
+_IMAGE_BC_CHILD = """
+import json, resource, sys, tempfile, time, torch
+from pathlib import Path
+from tas_sb3.chunking import MinMaxNormalizer, MLPConfig, MLPPolicy
+from tas_sb3.chunking.bc import BCConfig, train_bc
+from tas_sb3.chunking.policy import fit_obs_normalizer
+from tas_sb3.tasks import get_task
+from rich.console import Console
+path, steps, batch = Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+peak = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+start = time.perf_counter()
+demos = get_task("pusht-image").load_demos_from(path)
+load_s, load_peak = time.perf_counter() - start, peak()
+config = MLPConfig(obs_shape=demos.obs.shape[1:], image_shape=demos.obs.layout.image_shape)
+policy = MLPPolicy(config, fit_obs_normalizer(demos.obs, config.image_shape),
+                   MinMaxNormalizer.fit(demos.actions))
+cfg = BCConfig(steps=steps, batch_size=batch, eval_every=steps, checkpoint_every=steps,
+               early_step=steps)
+start = time.perf_counter()
+with tempfile.TemporaryDirectory() as out:
+    train_bc(policy, demos.obs, demos.actions, demos.episode_ends, cfg, out,
+             console=Console(quiet=True))
+print(json.dumps({"load_s": round(load_s, 1), "peak_rss_after_load_mb": round(load_peak, 1),
+                  "train_s": round(time.perf_counter() - start, 1),
+                  "peak_rss_mb": round(peak(), 1)}))
+"""
+
+
+def image_bc(zarr: str, steps: int, batch: int, threads: int) -> dict:
+    """Peak RSS of image BC on the real zarr, in a fresh process (``ru_maxrss`` is per
+    process, so nothing measured here counts)."""
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
+    child = subprocess.run([sys.executable, "-c", _IMAGE_BC_CHILD, zarr, str(steps), str(batch)],
+                           capture_output=True, text=True, check=True, env=env)
+    result = json.loads(child.stdout.splitlines()[-1])
+    return {"arch": "mlp", "obs": "pusht-image", "bc_steps": steps, "bc_batch": batch, **result,
+            "goal_mb": 4096, "under_goal": result["peak_rss_mb"] < 4096}
 
 
 def latency_ms(policy, batch: int, repeats: int, high: float = 512.0) -> float:
@@ -62,6 +116,11 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=50)
     parser.add_argument("--bc-steps", type=int, default=200)
     parser.add_argument("--diffusion-steps", type=int, nargs="+", default=[5, 10, 20])
+    parser.add_argument("--image-zarr", default=os.environ.get(PUSHT_ZARR_ENV),
+                        help="PushT's pusht_cchi_v7_replay.zarr: also measure the image MLP "
+                             f"(default ${PUSHT_ZARR_ENV})")
+    parser.add_argument("--image-bc-steps", type=int, default=300)
+    parser.add_argument("--image-batch", type=int, default=64)
     parser.add_argument("--checkpoints", nargs="*", default=[],
                         help="also time these shipped bases, at batch 1, 64 (a TAS run's envs) "
                              "and 256, with their own configs")
@@ -72,6 +131,19 @@ def main() -> None:
         print(json.dumps({"checkpoint": name, "arch": policy.arch, **{
             f"latency_b{b}_ms": round(latency_ms(policy, b, args.repeats, high=0.1), 3)
             for b in (1, 64, 256)}}), flush=True)
+    if args.image_zarr:
+        config = MLPConfig(obs_shape=(PUSHT_IMAGE_LAYOUT.size,),
+                           image_shape=PUSHT_IMAGE_LAYOUT.image_shape)
+        size = PUSHT_IMAGE_LAYOUT.image_size
+        policy = MLPPolicy(config, MinMaxNormalizer(np.zeros(size + 2), np.full(size + 2, 255.0)),
+                           MinMaxNormalizer(np.zeros(2), np.full(2, 512.0))).eval()
+        print(json.dumps({"arch": "mlp", "obs": "pusht-image",
+                          "params": sum(p.numel() for p in policy.parameters()),
+                          **{f"latency_b{b}_ms": round(latency_ms(policy, b, args.repeats,
+                                                                   high=255.0), 3)
+                             for b in (1, 64)}}), flush=True)
+        print(json.dumps(image_bc(args.image_zarr, args.image_bc_steps, args.image_batch,
+                                  args.threads)), flush=True)
     rows = []
     for arch in args.archs:
         cls = ARCHITECTURES[arch]

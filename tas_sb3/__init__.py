@@ -7,7 +7,14 @@ Importing the package registers its environments with gymnasium (``tas_sb3/PushT
 
 from tas_sb3 import envs as _envs  # noqa: F401  (gymnasium registrations)
 from tas_sb3.chunking import ChunkingPolicy, MinMaxNormalizer, load_chunking_policy
-from tas_sb3.data import ReplayBuffer, load_pusht_demos
+from tas_sb3.data import (
+    PUSHT_IMAGE_LAYOUT,
+    ImageObsLayout,
+    ImageObsStore,
+    ReplayBuffer,
+    load_pusht_demos,
+    load_pusht_image_demos,
+)
 from tas_sb3.finetune import register_finetune_policy
 from tas_sb3.tas import (
     CandidateCache,
@@ -34,10 +41,10 @@ register_policies()
 register_residual_policies()  # "ResidualPolicy", "TASResidualPolicy"
 register_finetune_policy()  # "FineTunePolicy"
 
-__all__ = ["CandidateCache", "CandidateFrame", "ChunkingPolicy", "ExplicitMLPSelectorPolicy",
+__all__ = ["PUSHT_IMAGE_LAYOUT", "CandidateCache", "CandidateFrame", "ChunkingPolicy",
+           "ExplicitMLPSelectorPolicy", "ImageObsLayout", "ImageObsStore",
            "ImplicitMLPSelectorPolicy", "MinMaxNormalizer", "ReplayBuffer", "ResidualPolicy",
            "ResidualVecEnvWrapper", "ResidualWrapper", "TASAgent", "TASPolicy",
            "TASResidualPolicy", "TASResidualVecEnvWrapper", "TASVecEnvWrapper", "TASWrapper",
-           "__version__", "load_chunking_policy", "load_pusht_demos", "load_selector",
-           "register_policies",
-           "register_residual_policies"]
+           "__version__", "load_chunking_policy", "load_pusht_demos", "load_pusht_image_demos",
+           "load_selector", "register_policies", "register_residual_policies"]

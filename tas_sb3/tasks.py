@@ -110,6 +110,9 @@ TASKS: dict[str, Task] = {
     # The 96 × 96 frame and the agent x, y in one flat Box (tas_sb3.data.PUSHT_IMAGE_LAYOUT).
     "pusht-image": Task("pusht-image", "tas_sb3/PushT-v0", _pusht_image_demos,
                         {"obs_type": "pixels_agent_pos_flat"},
+                        # Diffusion Policy's image PushT batch; 256 image windows take ~1.5 s
+                        # a step on one core.
+                        bc_defaults={"batch_size": 64},
                         load_demos_from=_pusht_image_demos_from),
 }
 # MuJoCo assemblies: trained on noise-free demonstrations, evaluated clean and noisy.
