@@ -14,7 +14,8 @@ from tas_sb3.envs import PushTEnv
 from tas_sb3.envs.pusht import OBS_TYPES
 from tas_sb3.envs.pusht_geometry import BLOCK_CENTER_OF_GRAVITY, GOAL_POSE
 
-SHAPES = {"state": (5,), "keypoints": (20,), "pixels": (96, 96, 3)}
+SHAPES = {"state": (5,), "keypoints": (20,), "pixels": (96, 96, 3),
+          "pixels_agent_pos_flat": (96 * 96 * 3 + 2,)}
 
 
 @pytest.mark.parametrize("obs_type", OBS_TYPES)
