@@ -35,6 +35,15 @@ PAPER: dict[str, dict[str, tuple[float, float | None]]] = {
                      "TAS": (78.1, 0.829)},
     "pusht/DP": {"Vanilla-O": (72.6, 0.938), "Vanilla-C": (64.9, 0.884), "EMA": (74.1, 0.919),
                  "BID-O": (73.3, 0.934), "BID-C": (65.8, 0.877), "TAS": (96.0, 0.980)},
+    # Table II, right (Image PushT).
+    "pusht-image/MLP": {"Vanilla-O": (32.0, 0.703), "Vanilla-C": (9.7, 0.422),
+                        "EMA": (29.7, 0.659), "TAS": (82.8, 0.892), "FineTune": (15.6, 0.800)},
+    "pusht-image/VQ-BeT": {"Vanilla-O": (40.2, 0.613), "Vanilla-C": (12.5, 0.364),
+                           "EMA": (37.1, 0.581), "BID-O": (45.0, 0.696), "BID-C": (7.0, 0.374),
+                           "TAS": (72.3, 0.802)},
+    "pusht-image/DP": {"Vanilla-O": (64.9, 0.899), "Vanilla-C": (48.3, 0.796),
+                       "EMA": (63.6, 0.858), "BID-O": (65.0, 0.931), "BID-C": (63.0, 0.789),
+                       "TAS": (89.9, 0.938)},
     # Tables III-IV (FurnitureBench, MLP base) on our MuJoCo analogues: (SR, None) for one
     # stage, (SR2, SR1) for two (One Leg -> peg-insertion, Lamp -> peg-and-cap, Round Table ->
     # two-pegs; the paper has noisy variants of One Leg and Lamp only).
@@ -271,6 +280,7 @@ def render(snapshot: Path, out: Path, figures: Path, intro: str = "") -> str:
     if intro:
         lines += [intro.strip(), ""]
     titles = {"pusht": "PushT (keypoints), base {col} — paper Table II",
+              "pusht-image": "Image PushT, base {col} — paper Table II (right)",
               "selector": "Selector architectures, PushT + {col} — paper Table V",
               "coherence": "Coherence penalty λ, PushT + {col} — paper Table VI (on One Leg)",
               "sync": "Synchronous candidates vs TAS, PushT + {col} — paper Fig. 5",
