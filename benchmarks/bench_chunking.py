@@ -40,8 +40,20 @@ from tas_sb3.chunking import (
 from tas_sb3.data import PUSHT_IMAGE_LAYOUT
 from tas_sb3.tasks import PUSHT_ZARR_ENV
 
-_BC_CHILD = """
-import resource, sys, tempfile, torch
+_PEAK_MB = """
+import resource
+def peak():
+    # VmHWM: this process's own peak (on Linux ru_maxrss also counts the parent's resident set
+    # at the fork that started it).
+    try:
+        with open("/proc/self/status") as status:
+            return next(int(ln.split()[1]) for ln in status if ln.startswith("VmHWM")) / 1024
+    except OSError:
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+"""
+
+_BC_CHILD = _PEAK_MB + """
+import sys, tempfile, torch
 from tas_sb3.chunking import ARCHITECTURES, MinMaxNormalizer
 from tas_sb3.chunking.bc import BCConfig, train_bc
 from tas_sb3.tasks import get_task
@@ -55,11 +67,11 @@ cfg = BCConfig(steps=steps, eval_every=steps, checkpoint_every=steps, early_step
 with tempfile.TemporaryDirectory() as out:
     train_bc(policy, demos.obs, demos.actions, demos.episode_ends, cfg, out,
              console=Console(quiet=True))
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+print(peak())
 """
 
-_IMAGE_BC_CHILD = """
-import json, resource, sys, tempfile, time, torch
+_IMAGE_BC_CHILD = _PEAK_MB + """
+import json, sys, tempfile, time, torch
 from pathlib import Path
 from tas_sb3.chunking import MinMaxNormalizer, MLPConfig, MLPPolicy
 from tas_sb3.chunking.bc import BCConfig, train_bc
@@ -67,7 +79,6 @@ from tas_sb3.chunking.policy import fit_obs_normalizer
 from tas_sb3.tasks import get_task
 from rich.console import Console
 path, steps, batch = Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
-peak = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 start = time.perf_counter()
 demos = get_task("pusht-image").load_demos_from(path)
 load_s, load_peak = time.perf_counter() - start, peak()
@@ -87,8 +98,8 @@ print(json.dumps({"load_s": round(load_s, 1), "peak_rss_after_load_mb": round(lo
 
 
 def image_bc(zarr: str, steps: int, batch: int, threads: int) -> dict:
-    """Peak RSS of image BC on the real zarr, in a fresh process (``ru_maxrss`` is per
-    process, so nothing measured here counts)."""
+    """Peak RSS of image BC on the real zarr, in a fresh process (its own ``VmHWM``, so
+    nothing measured here counts)."""
     env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
     child = subprocess.run([sys.executable, "-c", _IMAGE_BC_CHILD, zarr, str(steps), str(batch)],
                            capture_output=True, text=True, check=True, env=env)

@@ -52,7 +52,13 @@ config = TASTrainConfig.for_env(base=sys.argv[1], n_envs=256, n_timesteps=2 * 25
                                 eval_freq=0, final_eval_episodes=0, warm_start_steps=0,
                                 log_folder=sys.argv[2], name="memory")
 train(config, console=Console(quiet=True))
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+# VmHWM: the peak of this process's own memory. (On Linux ru_maxrss would also count the
+# parent's resident set at the fork that started it.)
+try:
+    with open("/proc/self/status") as status:
+        print(next(int(line.split()[1]) for line in status if line.startswith("VmHWM")) / 1024)
+except OSError:
+    print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
 """
 
 
