@@ -1,5 +1,7 @@
 """Selector policies: masking, learning a toy task, save/load, aliases and input frames."""
 
+import pickle
+
 import numpy as np
 import pytest
 import torch
@@ -174,6 +176,24 @@ def test_reference_mask_is_rebuilt_not_saved_and_old_saves_load():
     # A state dict from a version that saved it loads strictly, keeping the frame's own mask.
     inputs.load_state_dict({**saved, "reference_mask": torch.zeros(2)})
     assert inputs.reference_mask.tolist() == [1.0, 0.0]
+
+
+def test_selector_inputs_follow_loaded_bounds_and_pickle():
+    # The fused maps are derived from the saved buffers: loading other bounds changes them.
+    base = StepStampChunkPolicy(action_normalizer=MinMaxNormalizer(np.zeros(2), np.full(2, 10.)))
+    frame = CandidateFrame.for_base(base, reference_indices=(0, 1), scale=5.0)
+    space = spaces.Dict({"obs": spaces.Box(-1, 1, (2,)), "candidates": spaces.Box(-1, 1, (1, 2)),
+                         "mask": spaces.Box(0, 1, (1,))})
+    inputs = SelectorInputs(space, frame)
+    obs = {"obs": torch.tensor([[5.0, 5.0]]), "candidates": torch.tensor([[[0.0, 0.0]]]),
+           "mask": torch.tensor([[1.0]])}
+    np.testing.assert_allclose(inputs(obs)[0, 2:4].numpy(), [0, 0], atol=1e-6)  # 5 -> 0
+    state = inputs.state_dict()
+    state["reference_low"] = torch.full((2,), 5.0)           # now 5 is the low end: -1
+    inputs.load_state_dict(state)
+    np.testing.assert_allclose(inputs(obs)[0, 2:4].numpy(), [1, 1], atol=1e-6)  # (0 + 1) / 1
+    copy = pickle.loads(pickle.dumps(inputs))
+    torch.testing.assert_close(copy(obs), inputs(obs))
 
 
 def test_same_flag_follows_the_previous_index():

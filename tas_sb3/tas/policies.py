@@ -206,7 +206,7 @@ class SelectorInputs(BaseFeaturesExtractor):
             self.register_buffer("obs_gain", torch.as_tensor(
                 _gain(np.asarray(frame.obs_high, dtype=np.float32) - low)))
         self._derive_affine()
-        self.register_load_state_dict_post_hook(lambda module, _: module._derive_affine())
+        self.register_load_state_dict_post_hook(_rederive_affine)
 
     def _derive_affine(self) -> None:
         """The maps of :meth:`forward` as ``x * gain + bias``, one fused op each at rollout
@@ -251,6 +251,11 @@ class SelectorInputs(BaseFeaturesExtractor):
         if self.layout.has_prev:
             parts.append(observations["prev_index"].float())
         return torch.cat(parts, dim=1)
+
+
+def _rederive_affine(module: SelectorInputs, incompatible_keys: Any) -> None:
+    """Load hook (a module-level function, so the module still pickles)."""
+    module._derive_affine()
 
 
 def _gain(span: np.ndarray) -> np.ndarray:
