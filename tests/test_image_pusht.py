@@ -1,5 +1,6 @@
-"""Image PushT: the flat observation layout, the CNN encoder, the image MLP, streaming the
-zarr images as uint8, the ``pusht-image`` task and TAS on an image base."""
+"""Image PushT: the flat observation layout, the CNN encoder, the image MLP and the other
+architectures on images, streaming the zarr images as uint8, the ``pusht-image`` task and TAS on
+an image base."""
 
 from pathlib import Path
 
@@ -12,6 +13,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 import tas_sb3  # noqa: F401  (registers the envs)
 from tas_sb3.chunking import (
+    ARCHITECTURES,
     DiffusionConfig,
     MinMaxNormalizer,
     MLPConfig,
@@ -146,12 +148,8 @@ def test_image_config_is_validated():
         MLPConfig(**{**TINY, "obs_shape": (100,)})
     config = MLPConfig(**TINY, relative_to_obs=(OBS_DIM - 2, OBS_DIM - 1))
     assert config.image_layout.state_dim == 2
-    norm = MinMaxNormalizer(np.zeros(OBS_DIM), np.ones(OBS_DIM))
-    with pytest.raises(ValueError, match="does not read image"):
-        from tas_sb3.chunking import DiffusionPolicy
-
-        DiffusionPolicy(DiffusionConfig(obs_shape=(OBS_DIM,), image_shape=(96, 96, 3)), norm,
-                        MinMaxNormalizer(np.zeros(2), np.ones(2)))
+    with pytest.raises(ValueError, match=r"DiffusionConfig\.crop_size"):
+        DiffusionConfig(obs_shape=(OBS_DIM,), image_shape=(96, 96, 3), crop_size=100)
 
 
 def test_image_mlp_overfits_rendered_frames(tmp_path):
@@ -165,6 +163,61 @@ def test_image_mlp_overfits_rendered_frames(tmp_path):
     chunks = trained.predict_chunk(store.take(np.arange(32)[:, None]))
     error = np.abs(chunks - targets[:, None, :]).mean() / 200.0   # of the 200 px block range
     assert error < 0.05, error        # predicting the mean block position: ~0.25
+
+
+# The other architectures with the same tiny CNN: settings and steps that overfit 32 frames.
+OTHER_ARCHS = {
+    "cvae": ({"hidden_dims": (64, 64), "dropout": 0.0, "sample_prior": False}, 250),
+    "vqbet": ({"hidden_dims": (64, 64), "vq_hidden_dims": (32,), "dropout": 0.0,
+               "vq_steps": 100, "codebook_size": 8, "latent_dim": 16}, 500),
+    "diffusion": ({"down_dims": (32, 64), "step_embed_dim": 32}, 600),
+}
+
+
+@pytest.mark.parametrize("arch", sorted(OTHER_ARCHS))
+def test_every_architecture_reads_images(arch, tmp_path):
+    """CVAE, VQ-BeT and diffusion read images through the same CNN as the MLP: each overfits
+    frames whose target only the image shows, encodes, and round-trips its checkpoint."""
+    settings, steps = OTHER_ARCHS[arch]
+    encoder_fields = ("obs_shape", "image_shape", "horizon", "encoder_channels",
+                      "image_features", "crop_size")
+    policy_cls = ARCHITECTURES[arch]
+    config = policy_cls.config_class(**{k: TINY[k] for k in encoder_fields}, obs_horizon=1,
+                                     **settings)
+    store, targets = rendered_frames(32)
+    torch.manual_seed(0)
+    policy = policy_cls(config, fit_obs_normalizer(store, config.image_shape),
+                        MinMaxNormalizer(np.zeros(2), np.full(2, 512.0)))
+    cnn_before = policy.image_encoder.out.weight.detach().clone()
+    cfg = BCConfig(steps=steps, batch_size=32, lr=2e-3, warmup_steps=20, ema_decay=None,
+                   val_fraction=0.0, eval_every=steps, checkpoint_every=steps, early_step=steps)
+    trained = train_bc(policy, store, targets, np.arange(1, 33), cfg, tmp_path / "run",
+                       console=Console(quiet=True))
+    assert not torch.equal(trained.image_encoder.out.weight, cnn_before)   # trained end to end
+    obs = store.take(np.arange(32)[:, None])
+    torch.manual_seed(1)
+    chunks = trained.predict_chunk(obs)
+    error = np.abs(chunks - targets[:, None, :]).mean() / 200.0   # of the 200 px block range
+    assert error < 0.1, error         # predicting the mean block position: ~0.25
+    assert trained.encode(obs).shape == (32, 16 + 2)
+    loaded = load_chunking_policy(trained.save(tmp_path / "saved"))
+    torch.manual_seed(1)
+    np.testing.assert_array_equal(loaded.predict_chunk(obs), chunks)
+
+
+def test_image_mlp_checkpoints_saved_before_the_shared_encoder_load(tmp_path):
+    """Image MLPs once named their CNN ``encoder``; such checkpoints still load."""
+    from safetensors.torch import load_file, save_file
+
+    policy = tiny_policy(obs_horizon=1).eval()
+    path = policy.save(tmp_path / "new")
+    weights = load_file(str(path / "model.safetensors"))
+    old = {k.removeprefix("image_"): v for k, v in weights.items()}
+    assert any(k.startswith("encoder.") for k in old)
+    save_file(old, str(path / "model.safetensors"))
+    obs = rendered_frames(2)[0].take(np.arange(2)[:, None])
+    np.testing.assert_array_equal(load_chunking_policy(path).predict_chunk(obs),
+                                  policy.predict_chunk(obs))
 
 
 def test_streaming_loader_rounds_to_uint8(tmp_path):

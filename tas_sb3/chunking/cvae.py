@@ -60,7 +60,7 @@ class CVAEPolicy(TorchChunkingPolicy):
                  action_normalizer: MinMaxNormalizer,
                  offset_normalizer: MinMaxNormalizer | None = None) -> None:
         super().__init__(config, obs_normalizer, action_normalizer, offset_normalizer)
-        obs_in = config.obs_horizon * config.obs_dim
+        obs_in = self.feature_dim
         chunk = config.horizon * config.action_dim
         self.encoder = build_mlp(obs_in + chunk, config.hidden_dims, 2 * config.latent_dim,
                                  config.dropout)
@@ -71,24 +71,26 @@ class CVAEPolicy(TorchChunkingPolicy):
     def is_stochastic(self) -> bool:
         return self.config.sample_prior
 
-    def decode(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        out = self.decoder(torch.cat([obs.flatten(1), z], dim=1))
-        return out.view(obs.shape[0], self.horizon, self.action_dim)
+    def decode(self, features: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """The decoder on :meth:`features` of the observations and a latent."""
+        out = self.decoder(torch.cat([features, z], dim=1))
+        return out.view(features.shape[0], self.horizon, self.action_dim)
 
     def loss(self, obs: torch.Tensor, actions: torch.Tensor) -> dict[str, torch.Tensor]:
-        stats = self.encoder(torch.cat([obs.flatten(1), actions.flatten(1)], dim=1))
+        features = self.features(obs)
+        stats = self.encoder(torch.cat([features, actions.flatten(1)], dim=1))
         mu, logvar = stats.chunk(2, dim=1)
         z = mu + torch.randn_like(mu) * (0.5 * logvar).exp()
-        recon = regression_loss(self.decode(obs, z), actions, self.config.loss)
+        recon = regression_loss(self.decode(features, z), actions, self.config.loss)
         kl = 0.5 * (mu.pow(2) + logvar.exp() - 1.0 - logvar).sum(dim=1).mean()
         return {"loss": recon + self.config.kl_weight * kl, "recon": recon, "kl": kl}
 
     def mean_chunk(self, obs: torch.Tensor) -> torch.Tensor:
         """The decoder at the prior's mean, ``z = 0``."""
-        return self.decode(obs, torch.zeros(obs.shape[0], self.config.latent_dim))
+        return self.decode(self.features(obs), torch.zeros(obs.shape[0], self.config.latent_dim))
 
     def sample(self, obs: torch.Tensor) -> torch.Tensor:
         z = torch.zeros(obs.shape[0], self.config.latent_dim)
         if self.config.sample_prior:
             z.normal_()
-        return self.decode(obs, z)
+        return self.decode(self.features(obs), z)

@@ -5,7 +5,8 @@ Training is DDPM (epsilon prediction, squared-cosine schedule); sampling is dete
 through its initial noise. Predicted clean samples are clipped to the normalized range [-1, 1].
 The UNet follows Diffusion Policy's ``ConditionalUnet1D``: residual blocks of two
 Conv1d-GroupNorm-Mish layers whose first output is modulated (scale and bias) by the diffusion
-step embedding concatenated with the flattened observations.
+step embedding concatenated with the observation features (the flattened history, or the CNN
+features of image frames and their states).
 """
 
 from __future__ import annotations
@@ -161,8 +162,7 @@ class DiffusionPolicy(TorchChunkingPolicy):
                  action_normalizer: MinMaxNormalizer,
                  offset_normalizer: MinMaxNormalizer | None = None) -> None:
         super().__init__(config, obs_normalizer, action_normalizer, offset_normalizer)
-        self.unet = ConditionalUnet1D(config.action_dim, config.obs_horizon * config.obs_dim,
-                                      config)
+        self.unet = ConditionalUnet1D(config.action_dim, self.feature_dim, config)
         # The schedule is derived from the config, so it is not part of the checkpoint.
         alphas_cumprod = torch.cumprod(1.0 - squared_cosine_betas(config.num_train_timesteps), 0)
         self.register_buffer("alphas_cumprod", alphas_cumprod, persistent=False)
@@ -176,10 +176,10 @@ class DiffusionPolicy(TorchChunkingPolicy):
         noise = torch.randn_like(actions)
         ab = self.alphas_cumprod[t][:, None, None]
         noisy = ab.sqrt() * actions + (1 - ab).sqrt() * noise
-        return {"loss": F.mse_loss(self.unet(noisy, t, obs.flatten(1)), noise)}
+        return {"loss": F.mse_loss(self.unet(noisy, t, self.features(obs)), noise)}
 
     def sample(self, obs: torch.Tensor) -> torch.Tensor:
-        cond = obs.flatten(1)
+        cond = self.features(obs)
         x = torch.randn(len(obs), self.horizon, self.action_dim)
         ratio = self.config.num_train_timesteps // self.config.num_inference_steps
         for t in reversed(range(0, self.config.num_train_timesteps, ratio)):

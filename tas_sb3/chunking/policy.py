@@ -27,8 +27,10 @@ the bounds of absolute actions, which is what TAS measures candidates in.
 With ``image_shape`` set, each observation is a flat image observation
 (:class:`~tas_sb3.data.ImageObsLayout`: the image, then a low-dim state). Its normalizer maps
 pixels from the fixed range [0, 255] and fits only the state's bounds: per-pixel bounds would
-turn pixels that barely vary in the demonstrations into noise amplifiers. Architectures that
-read images set ``supports_images``.
+turn pixels that barely vary in the demonstrations into noise amplifiers. Every architecture
+reads its observations through :meth:`TorchChunkingPolicy.features`: the flattened history, or,
+with an image, each frame's :class:`~tas_sb3.chunking.vision.ImageEncoder` features (a CNN
+trained from scratch with the policy, random crops in training) followed by the frames' states.
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from tas_sb3.chunking.base import MinMaxNormalizer, as_numpy, check_chunk
+from tas_sb3.chunking.vision import ImageEncoder, check_encoder, image_features
 from tas_sb3.data.image_obs import ImageObsLayout, ImageObsStore
 
 __all__ = [
@@ -94,6 +97,13 @@ class ChunkingConfig:
     image_shape: tuple[int, ...] | None = None
     """``(H, W, C)`` of the image at the front of each flat observation (PushT images:
     ``(96, 96, 3)``, see :class:`~tas_sb3.data.ImageObsLayout`); ``None``: no image."""
+    encoder_channels: tuple[int, ...] = (32, 32, 64, 64)
+    """With ``image_shape``: channels of the CNN's 3 × 3 convolutions (the first two stride 2)."""
+    image_features: int = 64
+    """With ``image_shape``: features per frame the CNN gives the network."""
+    crop_size: int | None = 84
+    """With ``image_shape``: side of the crop the CNN sees (random in training, centre at test
+    time; Diffusion Policy crops 84 of 96); ``None``: the whole image."""
 
     def __post_init__(self) -> None:
         self.obs_shape = tuple(self.obs_shape)
@@ -121,6 +131,8 @@ class ChunkingConfig:
             if self.relative_to_obs is not None and min(self.relative_to_obs) < size:
                 raise ValueError(f"relative_to_obs {self.relative_to_obs} must index the state "
                                  f"after the image, i.e. be >= {size}")
+        self.encoder_channels = check_encoder(self, self.encoder_channels, self.image_features,
+                                              self.crop_size, self.image_shape)
 
     @property
     def obs_dim(self) -> int:
@@ -158,8 +170,6 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
 
     arch: ClassVar[str]
     config_class: ClassVar[type[ChunkingConfig]]
-    supports_images: ClassVar[bool] = False
-    """Whether the architecture reads ``image_shape`` observations."""
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -173,10 +183,6 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
         if not isinstance(config, self.config_class):
             raise TypeError(f"{type(self).__name__} needs a {self.config_class.__name__}, "
                             f"got {type(config).__name__}")
-        if config.image_shape is not None and not self.supports_images:
-            supported = sorted(a for a, c in ARCHITECTURES.items() if c.supports_images)
-            raise ValueError(f"the {self.arch!r} architecture does not read image observations "
-                             f"(image_shape {config.image_shape}); use one of {supported}")
         if obs_normalizer.low.shape != config.obs_shape:
             raise ValueError(f"obs_normalizer has shape {obs_normalizer.low.shape}, "
                              f"config.obs_shape is {config.obs_shape}")
@@ -196,8 +202,42 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
                 raise ValueError(f"offset_normalizer has shape {offset_normalizer.low.shape}, "
                                  f"expected {(config.horizon, config.action_dim)}")
             self.offset_normalizer = offset_normalizer
+        self.layout = config.image_layout
+        self.image_encoder: ImageEncoder | None = None
+        if self.layout is not None:
+            self.image_encoder = ImageEncoder(self.layout.image_shape, config.encoder_channels,
+                                              config.image_features, config.crop_size)
         #: what the checkpoint recorded (training step, task, command, ...); empty when built
         self.metadata: dict[str, Any] = {}
+
+    # --- observations -----------------------------------------------------------------------
+
+    @property
+    def feature_dim(self) -> int:
+        """Size of :meth:`features`: what the architecture's networks read of a history."""
+        c = self.config
+        if self.layout is None:
+            return c.obs_horizon * c.obs_dim
+        return c.obs_horizon * (c.image_features + self.layout.state_dim)
+
+    def features(self, obs: torch.Tensor) -> torch.Tensor:
+        """Normalized ``[B, c, *obs_shape]`` -> ``[B, feature_dim]``: the flattened history, or
+        each frame's image features followed by the frames' states."""
+        if self.image_encoder is None:
+            return obs.flatten(1)
+        images, state = self.layout.split(obs)
+        return torch.cat([image_features(self.image_encoder, images), state.flatten(1)], dim=1)
+
+    @property
+    def encode(self) -> Callable[[Any], np.ndarray]:
+        """``encode(obs_history [B, c, *obs_shape]) -> [B, feature_dim]`` numpy: the
+        :meth:`features` of image bases (image features at the centre crop, then the normalized
+        states), which TAS gives its selector instead of raw images. Low-dim bases have none
+        (``hasattr(policy, "encode")`` is False): TAS observes their raw observations."""
+        if self.image_encoder is None:
+            raise AttributeError("encode: only policies with image observations (image_shape) "
+                                 "encode their inputs")
+        return lambda obs_history: self.run_frozen(self.features, obs_history)
 
     # --- protocol ---------------------------------------------------------------------------
 
@@ -333,6 +373,11 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
         return path
 
     @classmethod
+    def upgrade_state_dict(cls, tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Weights of an older checkpoint of this architecture under today's names."""
+        return tensors
+
+    @classmethod
     def load(cls, path: str | Path) -> TorchChunkingPolicy:
         """Load a checkpoint folder written by :meth:`save` (this class or, on the base, any)."""
         policy = _load_checkpoint(Path(path))
@@ -391,6 +436,7 @@ def _load_checkpoint(path: Path) -> TorchChunkingPolicy:
             raise ValueError(f"{weights_path} lacks the {name} normalization bounds {keys}")
         norms[name] = MinMaxNormalizer(*(tensors.pop(k).numpy() for k in keys))
     policy = policy_cls(config, norms["obs"], norms["action"], norms.get("offset"))
+    tensors = policy_cls.upgrade_state_dict(tensors)
     expected = policy.state_dict()
     missing = sorted(set(expected) - set(tensors))
     unexpected = sorted(set(tensors) - set(expected))

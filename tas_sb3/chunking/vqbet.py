@@ -82,7 +82,7 @@ class VQBeTPolicy(TorchChunkingPolicy):
         self.vq_decoder = build_mlp(d, config.vq_hidden_dims, chunk)
         self.codebooks = nn.Parameter(torch.zeros(g, k, d))
         trunk_out = config.hidden_dims[-1]
-        self.trunk = build_mlp(config.obs_horizon * config.obs_dim, config.hidden_dims[:-1],
+        self.trunk = build_mlp(self.feature_dim, config.hidden_dims[:-1],
                                trunk_out, config.dropout)
         # Layer i's code head sees the trunk features and the one-hot codes of layers < i.
         self.code_heads = nn.ModuleList(nn.Linear(trunk_out + i * k, k) for i in range(g))
@@ -138,7 +138,7 @@ class VQBeTPolicy(TorchChunkingPolicy):
         with torch.no_grad():
             codes, _, _ = self._quantize(self.vq_encoder(chunk))
             decoded = self._decode(codes)
-        features = self.trunk(obs.flatten(1))
+        features = self.trunk(self.features(obs))
         code_loss = features.new_zeros(())
         for i, head in enumerate(self.code_heads):
             logits = head(torch.cat([features, self._one_hot(codes[:, :i])], dim=1))
@@ -149,7 +149,7 @@ class VQBeTPolicy(TorchChunkingPolicy):
                 "code_ce": code_loss, "offset_l1": offset_loss}
 
     def sample(self, obs: torch.Tensor) -> torch.Tensor:
-        features = self.trunk(obs.flatten(1))
+        features = self.trunk(self.features(obs))
         codes = torch.zeros(len(obs), 0, dtype=torch.long)
         for head in self.code_heads:
             logits = head(torch.cat([features, self._one_hot(codes)], dim=1))
