@@ -16,6 +16,10 @@ CPU seconds of this process (the machine is shared; wall time would count other 
 3. PPO ``learn()`` env steps/s at 64 envs with the trainer's PPO settings, and with SB3's
    defaults for reference (goal ≥ 6,000).
 4. Peak resident memory of a fresh process training TAS on 256 PushT envs (goal ≤ 4 GB).
+5. Image PushT with an image MLP base (untrained: the cost does not depend on the weights):
+   a TAS step that gets chunks and selector features in one pass
+   (``predict_chunk_and_encode``, the CNN runs once) vs the same base seen through
+   ``predict_chunk`` and ``encode`` only (the CNN runs twice), 16 envs.
 
 The machine is shared: the load average is printed with the results.
 """
@@ -189,6 +193,48 @@ def diffusion_batching_gain(config: TASTrainConfig, n: int, steps: int) -> None:
           f"{t_single / t_batched:.1f}x")
 
 
+class _TwoCalls:
+    """A base seen through ``predict_chunk`` and ``encode`` alone, as a user's base may be."""
+
+    def __init__(self, base) -> None:
+        self.base = base
+        self.obs_horizon, self.horizon = base.obs_horizon, base.horizon
+        self.action_dim, self.is_stochastic = base.action_dim, base.is_stochastic
+        self.action_normalizer = base.action_normalizer
+
+    def predict_chunk(self, obs_history):
+        return self.base.predict_chunk(obs_history)
+
+    def encode(self, obs_history):
+        return self.base.encode(obs_history)
+
+
+def image_encode_once(n: int, steps: int) -> None:
+    from tas_sb3.chunking import MinMaxNormalizer, MLPConfig, MLPPolicy
+    from tas_sb3.data import PUSHT_IMAGE_LAYOUT
+
+    torch.manual_seed(0)
+    size = PUSHT_IMAGE_LAYOUT.size
+    bounds = (np.zeros(size), np.concatenate([np.full(size - 2, 255.0), np.full(2, 512.0)]))
+    base = MLPPolicy(MLPConfig(obs_shape=(size,), image_shape=(96, 96, 3)),
+                     MinMaxNormalizer(*bounds), MinMaxNormalizer(np.zeros(2), np.full(2, 512.0)))
+    base.eval()
+
+    def image_pusht() -> gym.Env:
+        return gym.make("tas_sb3/PushT-v0", obs_type="pixels_agent_pos_flat")
+
+    t_once, t_twice, t_env = seconds_per_step(
+        selector_step(TASVecEnvWrapper(DummyVecEnv([image_pusht] * n), base, k=8), None),
+        selector_step(TASVecEnvWrapper(DummyVecEnv([image_pusht] * n), _TwoCalls(base), k=8),
+                      None),
+        closed_loop_step(DummyVecEnv([image_pusht] * n), _TwoCalls(base)),
+        n=steps, block=2)
+    print(f"5. image PushT, image MLP base (CNN {base.config.encoder_channels}), {n} envs: TAS "
+          f"step {1e3 * t_once:.1f} ms with one CNN pass, {1e3 * t_twice:.1f} ms with "
+          f"predict_chunk + encode -> {t_twice / t_once:.2f}x (closed-loop step "
+          f"{1e3 * t_env:.1f} ms)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--base", default="pusht-keypoints-mlp",
@@ -197,7 +243,7 @@ def main() -> None:
     parser.add_argument("--ppo-timesteps", type=int, default=64 * 128 * 6)
     parser.add_argument("--diffusion-steps", type=int, default=6,
                         help="vec steps per timing with the diffusion base (slow)")
-    parser.add_argument("--parts", type=int, nargs="+", default=[1, 2, 3, 4],
+    parser.add_argument("--parts", type=int, nargs="+", default=[1, 2, 3, 4, 5],
                         help="which measurements to run")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -224,6 +270,8 @@ def main() -> None:
                                  capture_output=True, text=True, check=True).stdout
         print(f"4. peak RSS, TAS training on 256 PushT envs: {float(out.split()[-1]):,.0f} MB "
               "(goal <= 4,096 MB)")
+    if 5 in args.parts:
+        image_encode_once(16, max(4, args.diffusion_steps))
     print(f"load average (1 min) {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
 
 

@@ -135,8 +135,26 @@ def test_image_mlp_protocol_encode_and_checkpoint(tmp_path):
     assert loaded.config == policy.config and loaded.config.image_shape == (96, 96, 3)
     np.testing.assert_array_equal(loaded.predict_chunk(obs), chunk)
     np.testing.assert_array_equal(loaded.encode(obs), features)
-    assert not hasattr(MLPPolicy(MLPConfig(obs_shape=(20,)), MinMaxNormalizer.fit(np.eye(20)),
-                                 MinMaxNormalizer.fit(np.eye(2))), "encode")
+    lowdim = MLPPolicy(MLPConfig(obs_shape=(20,)), MinMaxNormalizer.fit(np.eye(20)),
+                       MinMaxNormalizer.fit(np.eye(2)))
+    assert not hasattr(lowdim, "encode") and not hasattr(lowdim, "predict_chunk_and_encode")
+
+
+def count_cnn_calls(policy) -> list[int]:
+    calls = [0]
+    policy.image_encoder.register_forward_hook(lambda *_: calls.__setitem__(0, calls[0] + 1))
+    return calls
+
+
+def test_predict_chunk_and_encode_runs_the_cnn_once():
+    policy = tiny_policy(obs_horizon=2).eval()
+    obs = rendered_frames(6, seed=2)[0].take(np.arange(6).reshape(3, 2))
+    calls = count_cnn_calls(policy)
+    chunk, features = policy.predict_chunk_and_encode(obs)
+    assert calls[0] == 1
+    np.testing.assert_array_equal(chunk, policy.predict_chunk(obs))
+    np.testing.assert_array_equal(features, policy.encode(obs))
+    assert calls[0] == 3
 
 
 def test_image_config_is_validated():
@@ -275,6 +293,11 @@ def test_tas_vec_wrapper_observes_image_features():
     env.seed(0)
     obs = env.reset()
     assert obs["obs"].shape == (2, 36) and obs["candidates"].shape == (2, 4, 2)
+    calls = count_cnn_calls(policy)
     obs, reward, _, info = env.step(np.array([0, 0]))
+    assert calls[0] == 1                                  # chunks and features in one pass
     assert obs["obs"].shape == (2, 36) and np.all(np.isfinite(obs["obs"]))
     assert reward.shape == (2,) and info[0]["tas_index"] == 0
+    # The selector sees exactly what encode() gives for the env's current history.
+    history = env.engine._history
+    np.testing.assert_array_equal(obs["obs"], policy.encode(history))

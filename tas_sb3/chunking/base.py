@@ -14,8 +14,10 @@ Anything with these five members works as a base, whether it is one of ours or a
             ...
 
 Optional members: ``action_normalizer`` (a :class:`MinMaxNormalizer`; TAS then measures
-candidates and coherence in its normalized units) and ``encode(obs_history) -> [B, F]`` features
-(TAS then gives the selector those instead of raw observations, e.g. for images).
+candidates and coherence in its normalized units), ``encode(obs_history) -> [B, F]`` features
+(TAS then gives the selector those instead of raw observations, e.g. for images) and, with
+``encode``, ``predict_chunk_and_encode(obs_history) -> (chunk, features)`` (both in one pass;
+TAS uses it when present, so that an image encoder runs once per step).
 """
 
 from __future__ import annotations

@@ -203,6 +203,7 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
                                  f"expected {(config.horizon, config.action_dim)}")
             self.offset_normalizer = offset_normalizer
         self.layout = config.image_layout
+        self._pinned: tuple[torch.Tensor, torch.Tensor] | None = None
         self.image_encoder: ImageEncoder | None = None
         if self.layout is not None:
             self.image_encoder = ImageEncoder(self.layout.image_shape, config.encoder_channels,
@@ -223,6 +224,8 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
     def features(self, obs: torch.Tensor) -> torch.Tensor:
         """Normalized ``[B, c, *obs_shape]`` -> ``[B, feature_dim]``: the flattened history, or
         each frame's image features followed by the frames' states."""
+        if self._pinned is not None and self._pinned[0] is obs:
+            return self._pinned[1]   # computed once by predict_chunk_and_encode
         if self.image_encoder is None:
             return obs.flatten(1)
         images, state = self.layout.split(obs)
@@ -238,6 +241,32 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
             raise AttributeError("encode: only policies with image observations (image_shape) "
                                  "encode their inputs")
         return lambda obs_history: self.run_frozen(self.features, obs_history)
+
+    @property
+    def predict_chunk_and_encode(self) -> Callable[[Any], tuple[np.ndarray, np.ndarray]]:
+        """``(predict_chunk(h), encode(h))`` of one history ``h`` with the CNN run once, as TAS
+        needs both at every step of an image base. Only image bases have it (as ``encode``)."""
+        if self.image_encoder is None:
+            raise AttributeError("predict_chunk_and_encode: only policies with image "
+                                 "observations (image_shape) encode their inputs")
+        return self._predict_chunk_and_encode
+
+    def _predict_chunk_and_encode(self, obs_history: Any) -> tuple[np.ndarray, np.ndarray]:
+        obs = self._check_obs(as_numpy(obs_history))
+        kept: list[torch.Tensor] = []
+
+        def sample_once(obs_n: torch.Tensor) -> torch.Tensor:
+            kept.append(self.features(obs_n))
+            self._pinned = (obs_n, kept[0])
+            try:
+                return self.sample(obs_n)
+            finally:
+                self._pinned = None
+
+        chunk_n = self._run_frozen(sample_once, obs)
+        chunk = check_chunk(self.unnormalize_chunk(obs, chunk_n), obs.shape[0], self.horizon,
+                            self.action_dim)
+        return chunk, kept[0].numpy()
 
     # --- protocol ---------------------------------------------------------------------------
 

@@ -103,6 +103,8 @@ class TASEngine:
         self.prev_index = prev_index
         self.normalizer = getattr(base, "action_normalizer", None)
         self._encode = getattr(base, "encode", None)
+        self._predict_and_encode = (getattr(base, "predict_chunk_and_encode", None)
+                                    if self._encode is not None and not synchronous else None)
         self.synchronous = synchronous
         cache_class = SyncCandidateCache if synchronous else CandidateCache
         self.cache = cache_class(n_envs, self.k, base.horizon, base.action_dim)
@@ -132,11 +134,14 @@ class TASEngine:
 
     def _encode_batch(self, histories: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
-            features = as_numpy(self._encode(histories)).astype(np.float32)
-        if features.ndim != 2 or features.shape[0] != len(histories):
+            return self._check_features(as_numpy(self._encode(histories)), len(histories))
+
+    @staticmethod
+    def _check_features(features: np.ndarray, n: int) -> np.ndarray:
+        if features.ndim != 2 or features.shape[0] != n:
             raise ValueError(f"encode() returned shape {features.shape}, expected "
-                             f"[{len(histories)}, n_features]")
-        return features
+                             f"[{n}, n_features]")
+        return features.astype(np.float32)
 
     def _predict(self, histories: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Chunks (and features) for a batch of histories: the one base call of a step.
@@ -146,6 +151,11 @@ class TASEngine:
         ``[rows, k, l, A]``, zeros elsewhere.
         """
         horizon, a = self.base.horizon, self.base.action_dim
+        if self._predict_and_encode is not None:
+            with torch.inference_mode():
+                chunks, features = self._predict_and_encode(histories)
+            features = self._check_features(as_numpy(features), len(histories))
+            return check_chunk(chunks, len(histories), horizon, a), features
         if not self.synchronous:
             with torch.inference_mode():
                 chunks = self.base.predict_chunk(histories)
