@@ -33,8 +33,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, required=True, help="new run folder to write")
     parser.add_argument("--seed", type=int, default=300_000, help="seed of the first episode")
     parser.add_argument("--episodes", type=int, default=500)
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch threads (a diffusion base is compute-bound: use the cores)")
     args = parser.parse_args(argv)
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads)
 
     source = TASTrainConfig.load(args.run)
     config = dataclasses.replace(source, log_folder=str(args.out.parent), name=args.out.name,
