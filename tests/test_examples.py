@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "examples").glob("*.py"))
-TINY_ARGS = {"residual_rl.py": ["512"], "pusht_replay.py": ["3"]}
+TINY_ARGS = {"residual_rl.py": ["512"], "pusht_replay.py": ["3"], "train_tas.py": ["2048", "4"]}
 
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=[p.name for p in EXAMPLES])
