@@ -15,8 +15,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 import tas_sb3  # noqa: F401  (registers the envs and "TASPolicy")
 from tas_sb3 import TASVecEnvWrapper, load_chunking_policy
 from tas_sb3.evaluation import evaluate
-from tas_sb3.executors import OpenLoopExecutor
-from tas_sb3.executors.tas import TASExecutor
+from tas_sb3.executors import OpenLoopExecutor, TASExecutor
 
 
 def make_env() -> gym.Env:

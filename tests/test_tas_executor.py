@@ -9,7 +9,7 @@ import tas_sb3
 from tas_sb3 import TASVecEnvWrapper, TASWrapper
 from tas_sb3.envs.toy import ChunkPositionEnv, StepStampChunkPolicy
 from tas_sb3.evaluation import evaluate
-from tas_sb3.executors.tas import TASExecutor
+from tas_sb3.executors import TASExecutor
 from tas_sb3.tas.agent import ship_selector
 from tas_sb3.tas.train import TASTrainConfig, train
 

@@ -8,10 +8,12 @@ from tas_sb3.chunking.base import ChunkingPolicy
 from tas_sb3.executors.base import Executor, ObsHistory
 from tas_sb3.executors.bid import BIDExecutor, bid_scores
 from tas_sb3.executors.ema import EMAExecutor, ensemble_weights
+from tas_sb3.executors.tas import TASExecutor
 from tas_sb3.executors.vanilla import ClosedLoopExecutor, OpenLoopExecutor
 
 __all__ = ["BASELINE_EXECUTORS", "BIDExecutor", "ClosedLoopExecutor", "EMAExecutor", "Executor",
-           "ObsHistory", "OpenLoopExecutor", "bid_scores", "ensemble_weights", "make_executor"]
+           "ObsHistory", "OpenLoopExecutor", "TASExecutor", "bid_scores", "ensemble_weights",
+           "make_executor"]
 
 BASELINE_EXECUTORS = ("open-loop", "closed-loop", "ema", "bid-o", "bid-c")
 """The paper's baselines by name (Vanilla-O, Vanilla-C, EMA, BID-O, BID-C)."""
