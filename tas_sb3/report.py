@@ -113,7 +113,8 @@ def _train_facts(run: Path) -> dict[str, Any]:
 
 def collect(manifest: Path, snapshot: Path) -> list[dict[str, Any]]:
     """Read every cell of ``manifest`` from its folders into ``snapshot``; a cell whose folders
-    are missing keeps its previous snapshot entry (or is reported missing)."""
+    are missing keeps its previous snapshot entry, with the manifest's note and command (or is
+    reported missing)."""
     entries = json.loads(manifest.read_text())
     old = {_key(c): c for c in json.loads(snapshot.read_text())} if snapshot.exists() else {}
     cells, missing = [], []
@@ -121,7 +122,9 @@ def collect(manifest: Path, snapshot: Path) -> list[dict[str, Any]]:
         folder = Path(entry["eval"])
         if not (folder / "summary.json").exists():
             if _key(entry) in old:
-                cells.append(old[_key(entry)])
+                # The manifest's own fields (note, command) are current; the measurements
+                # stay those of the snapshot.
+                cells.append({**old[_key(entry)], **entry})
             else:
                 missing.append(entry)
             continue
@@ -312,8 +315,8 @@ def render(snapshot: Path, out: Path, figures: Path, intro: str = "") -> str:
                      "TAS on PushT (keypoints): evaluation success vs env steps")
         lines += ["### TAS success against env steps, all PushT bases", "",
                   "Periodic evaluations of each run (argmax selector, 100 episodes on the "
-                  "seeds of its config: 100000 … for the MLP and CVAE runs, 300000 … for "
-                  "VQ-BeT), so each point is noisier than the tables' 500 episodes. The paper "
+                  "seeds of its config: 100000 … for the MLP, CVAE and DP runs, 300000 … "
+                  "for VQ-BeT), so each point is noisier than the tables' 500 episodes. The paper "
                   "trains 76.8M env steps per run.", "",
                   "![TAS curves](figures/pusht-tas-curves.png)", ""]
     text = "\n".join(lines).rstrip() + "\n"

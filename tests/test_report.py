@@ -45,6 +45,12 @@ def test_collect_reads_an_evaluation_and_a_training_run(tmp_path):
     text = render(tmp_path / "cells.json", tmp_path / "r.md", tmp_path / "fig")
     assert "| TAS |" in text and "| 200 | 0 min | 88.2% | 0.921 |" in text
     assert (tmp_path / "fig" / "pusht-tas-curves.png").is_file()
+    # Its folder gone, a cell keeps the snapshot's measurements and takes the manifest's note.
+    entries = json.loads(manifest.read_text())
+    entries[0].update(eval=str(tmp_path / "gone"), note="re-described")
+    manifest.write_text(json.dumps(entries))
+    kept = collect(manifest, tmp_path / "cells.json")
+    assert kept[0]["note"] == "re-described" and kept[0]["summary"] == cells[0]["summary"]
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps([{"table": "pusht", "col": "MLP", "row": "EMA",
                                 "eval": str(tmp_path / "nowhere"), "executor": "ema"}]))

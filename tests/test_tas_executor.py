@@ -132,3 +132,17 @@ def test_load_selector_round_trip(tmp_path):
 def test_load_selector_names_the_shipped_ones():
     with pytest.raises(FileNotFoundError, match="shipped"):
         tas_sb3.load_selector("no-such-selector")
+
+
+def test_shipped_diffusion_selector_loads_and_plays():
+    agent = tas_sb3.load_selector("pusht-keypoints-diffusion-tas")
+    assert agent.base.metadata["name"] == "pusht-keypoints-diffusion" and agent.k == 8
+    assert agent.base.is_stochastic and agent.config.env == "tas_sb3/PushT-v0"
+    env = agent.wrap(agent.make_env())
+    obs, _ = env.reset(seed=300000)
+    assert obs["candidates"].shape == (8, 2)
+    assert obs["mask"].tolist() == [1, 0, 0, 0, 0, 0, 0, 0]   # one chunk after a reset
+    result = evaluate(agent.executor(), agent.make_env, 2, n_envs=2, base_seed=300000,
+                      progress=False)
+    # DDIM samples, so outcomes are not replayed exactly; the episodes run to their end.
+    assert all(e.success or e.length == 300 for e in result.episodes)
