@@ -128,6 +128,22 @@ def test_load_selector_round_trip(tmp_path):
     assert 'load_selector("toy-tas")' in card and "Vanilla-O" in card
     assert tas_sb3.load_selector(shipped).model.num_timesteps == 256
 
+    # A VecEnv is wrapped batched, the same way, and training goes on from the loaded model.
+    venv = agent.wrap(DummyVecEnv([agent.make_env] * config.n_envs))
+    assert isinstance(venv, TASVecEnvWrapper) and venv.engine.sparse_reward
+    singles = [agent.wrap(agent.make_env()) for _ in range(config.n_envs)]
+    venv.seed(7)
+    vec_obs = venv.reset()
+    for e, single in enumerate(singles):
+        obs, _ = single.reset(seed=7 + e)
+        for key, value in obs.items():
+            np.testing.assert_array_equal(vec_obs[key][e], value)
+    agent.model.set_env(venv)
+    agent.model.learn(128, reset_num_timesteps=False)  # one rollout: 4 envs × n_steps 32
+    assert agent.model.num_timesteps == 256 + 128
+    with pytest.raises(TypeError, match="gymnasium Env or an SB3 VecEnv"):
+        agent.wrap("tas_sb3/ChunkPositionToy-v0")
+
 
 def test_load_selector_names_the_shipped_ones():
     with pytest.raises(FileNotFoundError, match="shipped"):

@@ -23,6 +23,7 @@ from typing import Any
 
 import gymnasium as gym
 from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import VecEnv
 
 from tas_sb3.executors.tas import TASExecutor
 from tas_sb3.tas.train import (
@@ -32,6 +33,7 @@ from tas_sb3.tas.train import (
     make_env,
     tas_executor,
 )
+from tas_sb3.tas.vec import TASVecEnvWrapper
 from tas_sb3.tas.wrapper import TASWrapper
 
 __all__ = ["TASAgent", "available_selectors", "load_selector", "ship_selector"]
@@ -58,16 +60,22 @@ class TASAgent:
         """A raw task env as training made it (``config.env`` with its obs type and kwargs)."""
         return make_env(self.config)
 
-    def wrap(self, env: gym.Env) -> TASWrapper:
-        """``env`` as the selector was trained on it: a :class:`TASWrapper` with the same base,
-        ``k``, coherence penalty, reward and ``prev_index``."""
+    def wrap(self, env: gym.Env | VecEnv) -> TASWrapper | TASVecEnvWrapper:
+        """``env`` as the selector was trained on it, with the same base, ``k``, coherence
+        penalty, reward and ``prev_index``: a :class:`TASWrapper` around a gymnasium env, a
+        :class:`TASVecEnvWrapper` around an SB3 ``VecEnv`` (to go on training:
+        ``agent.model.set_env(agent.wrap(venv))``, ``venv`` with the run's ``n_envs``)."""
         c = self.config
-        if c.residual != "none":
-            raise ValueError(f"this run trained {c.method}; run it with agent.executor() (the "
-                             "evaluation runner's interface), which applies the residual")
-        return TASWrapper(env, self.base, k=c.k, coherence_coef=c.coherence_coef,
-                          sparse_reward=c.sparse_reward, prev_index=c.prev_index,
-                          synchronous=c.synchronous)
+        if c.residual != "none" or c.finetune:
+            raise ValueError(f"this run trained {c.method}, which does not act through a TAS "
+                             "wrapper: run it with agent.executor() (the evaluation runner's "
+                             "interface)")
+        if isinstance(env, VecEnv):
+            return TASVecEnvWrapper(env, self.base, **c.tas_kwargs)
+        if not isinstance(env, gym.Env):
+            raise TypeError(f"agent.wrap takes a gymnasium Env or an SB3 VecEnv, got "
+                            f"{type(env).__name__}")
+        return TASWrapper(env, self.base, **c.tas_kwargs)
 
     def executor(self, deterministic: bool = True) -> TASExecutor:
         """The selector on the evaluation runner's interface (argmax by default)."""

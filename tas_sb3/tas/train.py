@@ -303,6 +303,13 @@ class TASTrainConfig:
         return self.k if self.finetune else 1
 
     @property
+    def tas_kwargs(self) -> dict[str, Any]:
+        """The TAS wrappers' keywords for this run (``TASWrapper`` and ``TASVecEnvWrapper``)."""
+        return {"k": self.k, "coherence_coef": self.coherence_coef,
+                "sparse_reward": self.sparse_reward, "prev_index": self.prev_index,
+                "synchronous": self.synchronous}
+
+    @property
     def ppo_kwargs(self) -> dict[str, Any]:
         """PPO's keywords as saved (``learning_rate`` may still be a ``"lin_<start>"`` string)."""
         return {**DEFAULT_PPO, **self.hyperparams}
@@ -368,9 +375,7 @@ def make_train_env(config: TASTrainConfig, base: Any) -> VecEnv:
         return VecMonitor(venv, info_keywords=("is_success",))
     fns = [lambda: make_env(config)] * config.n_envs
     venv = DummyVecEnv(fns) if config.vec_env == "dummy" else SubprocVecEnv(fns)
-    tas_kwargs = {"k": config.k, "coherence_coef": config.coherence_coef,
-                  "sparse_reward": config.sparse_reward, "prev_index": config.prev_index,
-                  "synchronous": config.synchronous}
+    tas_kwargs = config.tas_kwargs
     tas: VecEnv
     if config.residual == "none":
         tas = TASVecEnvWrapper(venv, base, **tas_kwargs)
