@@ -1,0 +1,51 @@
+"""Which episodes fail under each of several evaluations on the same seeds, and how many in common.
+
+Do two selectors (or a selector and its base) fail on the same start states — hard episodes —
+or on different ones, as sampling noise would make them? Reads the runner's per-episode logs::
+
+    python benchmarks/failure_overlap.py runs/tas/s7-dp-final/final_eval/tas \
+        runs/tas/s7-dp-3m/final_eval/tas runs/tas/s7-dp-3m/final_eval/base
+
+Prints each evaluation's failures (with their mean length and max coverage), the failures each
+pair shares, and the count expected if the two failed independently at their own rates.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import statistics
+from pathlib import Path
+
+
+def failures(folder: Path) -> tuple[dict[int, dict], set[int]]:
+    """Episodes of ``folder/episodes.json`` by seed, and the seeds that failed."""
+    path = folder / "episodes.json"
+    if not path.is_file():
+        raise SystemExit(f"{folder} holds no episodes.json (an evaluation runner output folder)")
+    episodes = {e["seed"]: e for e in json.loads(path.read_text())}
+    return episodes, {seed for seed, e in episodes.items() if not e["success"]}
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("evals", type=Path, nargs="+", help="evaluation output folders")
+    args = parser.parse_args(argv)
+    runs = {str(folder): failures(folder) for folder in args.evals}
+    seeds = [set(episodes) for episodes, _ in runs.values()]
+    if any(s != seeds[0] for s in seeds):
+        raise SystemExit("the evaluations ran different seeds: overlaps would mean nothing")
+    n = len(seeds[0])
+    for name, (episodes, failed) in runs.items():
+        length = statistics.mean(episodes[s]["length"] for s in failed) if failed else 0.0
+        cover = statistics.mean(episodes[s]["max_coverage"] for s in failed) if failed else 0.0
+        print(f"{name}: {len(failed)} of {n} failed (mean length {length:.0f}, "
+              f"mean max coverage {cover:.3f})")
+    for (a, (_, fa)), (b, (_, fb)) in itertools.combinations(runs.items(), 2):
+        print(f"{a} & {b}: {len(fa & fb)} failures in common "
+              f"({len(fa) * len(fb) / n:.1f} expected if independent)")
+
+
+if __name__ == "__main__":
+    main()
