@@ -112,10 +112,11 @@ def test_joint_log_prob_is_the_sum_of_a_categorical_and_a_gaussian():
         actions = torch.tensor([[0.0, 0.3, -0.2], [2.0, -1.0, 0.5], [1.0, 0.0, 0.0],
                                 [3.0, 0.9, 0.9]])
         _, log_prob, _ = policy.evaluate_actions(obs_t, actions)
-        features = policy.extract_features(obs_t)
+        batch = policy.pi_features_extractor.inputs(obs_t)
+        features, candidates = batch.features, batch.candidates
+        torch.testing.assert_close(features, policy.extract_features(obs_t))
         logits = policy.selector_logits(obs_t)
         index = actions[:, 0].long()
-        candidates, _ = policy.layout.split(features)
         mean = policy.residual_net(torch.cat([features, candidates[torch.arange(4), index]], -1))
         std = torch.full_like(mean, np.exp(-1.0))
         cat_part = Categorical(logits=logits).log_prob(index)

@@ -203,9 +203,18 @@ def test_same_flag_follows_the_previous_index():
     obs, *_ = venv.step(np.array([0]))
     obs, *_ = venv.step(np.array([1]))
     obs_t, _ = model.policy.obs_to_tensor(obs)
-    cands, valid = model.policy.layout.split(model.policy.extract_features(obs_t))
+    batch = model.policy.features_extractor.inputs(obs_t)
+    cands = batch.candidates
     assert cands.shape == (1, K, 3) and cands[0, :, 2].tolist() == [0, 0, 1, 0, 0, 0]
-    assert valid[0].tolist() == [True, True, True, False, False, False]
+    assert batch.masked[0].tolist() == [False, False, False, True, True, True]
+    # The flat features (what the state encoder and the value net read) hold the same
+    # candidates, mask and previous index, in the layout's order.
+    flat = model.policy.extract_features(obs_t)
+    torch.testing.assert_close(flat, batch.features)
+    obs_dim = flat.shape[1] - 4 * K
+    torch.testing.assert_close(flat[:, obs_dim:obs_dim + 2 * K].reshape(1, K, 2), cands[..., :2])
+    assert flat[0, obs_dim + 2 * K:obs_dim + 3 * K].tolist() == [1, 1, 1, 0, 0, 0]
+    assert flat[0, obs_dim + 3 * K:].tolist() == [0, 1, 0, 0, 0, 0]
 
 
 def test_bad_arguments():

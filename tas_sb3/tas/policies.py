@@ -19,7 +19,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import torch
@@ -29,7 +29,7 @@ from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
 from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.distributions import CategoricalDistribution, Distribution
 from stable_baselines3.common.policies import ActorCriticPolicy
-from stable_baselines3.common.preprocessing import is_image_space
+from stable_baselines3.common.preprocessing import is_image_space, preprocess_obs
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
@@ -46,6 +46,7 @@ __all__ = [
     "MaskableExplicitMLPSelectorPolicy",
     "MaskableImplicitMLPSelectorPolicy",
     "MaskableTASPolicy",
+    "SelectorBatch",
     "SelectorInputs",
     "TASPolicy",
     "register_policies",
@@ -150,23 +151,22 @@ class _Layout:
         """Size of one candidate's input to a per-candidate network (action + SAME flag)."""
         return self.action_dim + int(self.has_prev)
 
-    def split(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Per-candidate inputs ``[B, k, candidate_dim]`` and validity ``[B, k]`` bool."""
-        start = self.obs_dim
-        cands = features[:, start:start + self.k * self.action_dim]
-        cands = cands.reshape(-1, self.k, self.action_dim)
-        start += self.k * self.action_dim
-        valid = features[:, start:start + self.k] > 0.5
-        if self.has_prev:
-            prev = features[:, start + self.k:start + 2 * self.k]
-            # Previous index j makes j+1 the SAME candidate; after j = k-1 none is.
-            same = F.pad(prev[:, :-1], (1, 0))
-            cands = torch.cat([cands, same.unsqueeze(-1)], dim=-1)
-        return cands, valid
+
+class SelectorBatch(NamedTuple):
+    """What the selector's networks read, built once per batch by :meth:`SelectorInputs.inputs`."""
+
+    features: torch.Tensor
+    """Flat ``[obs | candidates in the frame | mask | prev_index]``, ``[B, features_dim]``."""
+    candidates: torch.Tensor
+    """Per-candidate inputs ``[B, k, candidate_dim]``: the candidate in the frame, then (with
+    ``prev_index``) a flag on the one continuing the previous selection's chunk."""
+    masked: torch.Tensor
+    """``[B, k]`` bool, true where a candidate is masked."""
 
 
 class SelectorInputs(BaseFeaturesExtractor):
-    """Flat selector input ``[obs | candidates in the frame | mask | prev_index]``.
+    """Flat selector input ``[obs | candidates in the frame | mask | prev_index]``; the
+    selectors read it with the per-candidate inputs and the mask (:meth:`inputs`).
 
     :param observation_space: a TAS observation space
     :param candidate_frame: how candidates are presented; None: as observed
@@ -220,9 +220,10 @@ class SelectorInputs(BaseFeaturesExtractor):
                 gain = gain * self.reference_gain
                 bias = -(self.reference_low * self.reference_gain + 1.0) * live * \
                     self.reference_mask
+            # Negated and divided by the scale: the frame is then cands / scale + that.
             self.register_buffer("_ref_index", index, persistent=False)
-            self.register_buffer("_ref_gain", gain, persistent=False)
-            self.register_buffer("_ref_bias", bias, persistent=False)
+            self.register_buffer("_ref_gain", -gain / self.scale, persistent=False)
+            self.register_buffer("_ref_bias", -bias / self.scale, persistent=False)
         self.register_buffer("_inv_scale", 1.0 / self.scale, persistent=False)
         if self.normalize_obs:
             live = (self.obs_gain > 0).float()
@@ -236,21 +237,33 @@ class SelectorInputs(BaseFeaturesExtractor):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
+        return self.inputs(observations).features
+
+    def inputs(self, observations: dict[str, torch.Tensor]) -> SelectorBatch:
+        """Everything the selector reads, from the parts of the observation directly (rather
+        than sliced back out of the flat features: at rollout time every op counts)."""
         obs = observations["obs"].flatten(1).float()
         mask = observations["mask"].float()
         cands = observations["candidates"].float()
         if self.reference_indices is not None:
-            # The reference in candidate units (normalized as the base normalizes actions).
-            ref = torch.addcmul(self._ref_bias, obs.index_select(1, self._ref_index),
-                                self._ref_gain)
-            cands = cands - ref.unsqueeze(1)
-        cands = cands * self._inv_scale * mask.unsqueeze(-1)
+            # −reference / scale, the reference in candidate units (normalized as the base
+            # normalizes actions): (cands − reference) / scale in two fused ops.
+            offset = torch.addcmul(self._ref_bias, obs.index_select(1, self._ref_index),
+                                   self._ref_gain)
+            cands = torch.addcmul(offset.unsqueeze(1), cands, self._inv_scale)
+        else:
+            cands = cands * self._inv_scale
+        cands = cands * mask.unsqueeze(-1)
         if self.normalize_obs:
             obs = torch.addcmul(self._obs_bias, obs, self.obs_gain)
-        parts = [obs, cands.flatten(1), mask]
+        parts, per_candidate = [obs, cands.flatten(1), mask], cands
         if self.layout.has_prev:
-            parts.append(observations["prev_index"].float())
-        return torch.cat(parts, dim=1)
+            prev = observations["prev_index"].float()
+            parts.append(prev)
+            # Previous index j makes j+1 the SAME candidate; after j = k-1 none is.
+            same = F.pad(prev[:, :-1], (1, 0))
+            per_candidate = torch.cat([cands, same.unsqueeze(-1)], dim=-1)
+        return SelectorBatch(torch.cat(parts, dim=1), per_candidate, mask < 0.5)
 
 
 def _rederive_affine(module: SelectorInputs, incompatible_keys: Any) -> None:
@@ -399,17 +412,23 @@ class _SelectorHooks:
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1),
                                               **self.optimizer_kwargs)
 
-    def _features(self, obs: PyTorchObs) -> tuple[torch.Tensor, torch.Tensor]:
-        features = self.extract_features(obs)
-        return features if isinstance(features, tuple) else (features, features)
+    def _inputs(self, obs: PyTorchObs) -> tuple[SelectorBatch, torch.Tensor]:
+        """The selector's inputs and the value net's, from an observation batch (preprocessed
+        as SB3's ``extract_features`` does)."""
+        obs = preprocess_obs(obs, self.observation_space,  # type: ignore[arg-type]
+                             normalize_images=self.normalize_images)  # type: ignore[attr-defined]
+        batch = self.pi_features_extractor.inputs(obs)  # type: ignore[attr-defined]
+        if self.share_features_extractor:  # type: ignore[attr-defined]
+            return batch, batch.features
+        return batch, self.vf_features_extractor(obs)  # type: ignore[attr-defined]
 
-    def _logits(self, pi_features: torch.Tensor) -> torch.Tensor:
-        candidates, valid = self.layout.split(pi_features)
-        return self.selector(pi_features, candidates).masked_fill(~valid, MASKED_LOGIT)
+    def _logits(self, batch: SelectorBatch) -> torch.Tensor:
+        return self.selector(batch.features, batch.candidates).masked_fill(batch.masked,
+                                                                            MASKED_LOGIT)
 
-    def _distribution(self, pi_features: torch.Tensor,
+    def _distribution(self, batch: SelectorBatch,
                       action_masks: np.ndarray | torch.Tensor | None = None) -> Distribution:
-        logits = self._logits(pi_features)
+        logits = self._logits(batch)
         if isinstance(self.action_dist, CategoricalDistribution):
             # What proba_distribution does, minus torch's argument validation: these logits are
             # finite by construction, and the check costs as much as the selector's forward pass.
@@ -424,28 +443,28 @@ class _SelectorHooks:
     def forward(self, obs: PyTorchObs, deterministic: bool = False,
                 action_masks: np.ndarray | None = None
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        pi_features, vf_features = self._features(obs)
-        dist = self._distribution(pi_features, action_masks)
+        batch, vf_features = self._inputs(obs)
+        dist = self._distribution(batch, action_masks)
         actions = dist.get_actions(deterministic=deterministic)
         return actions, self.value_net(vf_features), dist.log_prob(actions)
 
     def evaluate_actions(self, obs: PyTorchObs, actions: torch.Tensor,
                          action_masks: torch.Tensor | None = None
                          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        pi_features, vf_features = self._features(obs)
-        dist = self._distribution(pi_features, action_masks)
+        batch, vf_features = self._inputs(obs)
+        dist = self._distribution(batch, action_masks)
         return self.value_net(vf_features), dist.log_prob(actions), dist.entropy()
 
     def get_distribution(self, obs: PyTorchObs,
                          action_masks: np.ndarray | None = None) -> Distribution:
-        return self._distribution(self._features(obs)[0], action_masks)
+        return self._distribution(self._inputs(obs)[0], action_masks)
 
     def predict_values(self, obs: PyTorchObs) -> torch.Tensor:
-        return self.value_net(self._features(obs)[1])
+        return self.value_net(self._inputs(obs)[1])
 
     def selector_logits(self, obs: PyTorchObs) -> torch.Tensor:
         """Masked candidate logits ``[B, k]`` (unnormalized)."""
-        return self._logits(self._features(obs)[0])
+        return self._logits(self._inputs(obs)[0])
 
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
                 deterministic: bool = False, **kwargs: Any) -> tuple[np.ndarray, Any]:
@@ -467,15 +486,15 @@ class _SelectorHooks:
             if single:
                 obs = {key: value.unsqueeze(0) for key, value in obs.items()}
             # SB3's preprocessing of float Boxes is a cast to float, done above.
-            logits = self._logits(self.pi_features_extractor(obs))  # type: ignore[attr-defined]
+            logits = self._logits(self.pi_features_extractor.inputs(obs))  # type: ignore[attr-defined]
             if deterministic:
                 actions = logits.argmax(dim=-1)
             else:
-                # Gumbel-max, argmax(logits + G) with G = −log(−log u): a draw from
+                # Gumbel-max, argmax(logits + G) with G = −log E, E ~ Exp(1): a draw from
                 # Categorical(logits) at a third of the cost of building the distribution and
-                # sampling it (another random stream). u = 0 gives G = −inf: that one loses.
-                neg_gumbel = torch.rand_like(logits).log_().neg_().log_()
-                actions = (logits - neg_gumbel).argmax(dim=-1)
+                # sampling it (another random stream). exponential_ never returns 0 (torch makes
+                # sure of it, as F.gumbel_softmax relies on it), so no draw is infinite.
+                actions = (logits - torch.empty_like(logits).exponential_().log_()).argmax(dim=-1)
         out = actions.numpy()
         return (out.squeeze(axis=0) if single else out), state
 

@@ -28,6 +28,7 @@ from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.torch_layers import CombinedExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
@@ -44,6 +45,7 @@ from tas_sb3.tas.policies import (
     MASKED_LOGIT,
     CandidateFrame,
     CosineSelector,
+    SelectorBatch,
     SelectorInputs,
     _last,
     _Layout,
@@ -419,32 +421,33 @@ class TASResidualPolicy(ActorCriticPolicy):
 
     # --- distribution -----------------------------------------------------------------------
 
-    def _features(self, obs: PyTorchObs) -> torch.Tensor:
-        features = self.extract_features(obs)
-        return features[0] if isinstance(features, tuple) else features
+    def _inputs(self, obs: PyTorchObs) -> SelectorBatch:
+        """The selector's inputs (their flat features also feed the value and residual nets),
+        from an observation batch preprocessed as SB3's ``extract_features`` does."""
+        obs = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
+        return self.pi_features_extractor.inputs(obs)
 
     def selector_logits(self, obs: PyTorchObs) -> torch.Tensor:
         """Masked candidate logits ``[B, k]``."""
-        return self._logits(self._features(obs))[0]
+        return self._logits(self._inputs(obs))
 
-    def _logits(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        candidates, valid = self.layout.split(features)
-        logits = self.selector(features, candidates).masked_fill(~valid, MASKED_LOGIT)
-        return logits, candidates
+    def _logits(self, batch: SelectorBatch) -> torch.Tensor:
+        return self.selector(batch.features, batch.candidates).masked_fill(batch.masked,
+                                                                            MASKED_LOGIT)
 
-    def _terms(self, features: torch.Tensor, index: torch.Tensor | None, residual: Any,
+    def _terms(self, batch: SelectorBatch, index: torch.Tensor | None, residual: Any,
                deterministic: bool = False
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Index, residual, log-prob and entropy; samples whatever ``index``/``residual``
         leave as None."""
         stage = int(self.stage)
-        logits, candidates = self._logits(features)
+        logits = self._logits(batch)
         cat = Categorical(logits=logits, validate_args=False)
         if index is None:
             greedy = deterministic or stage == STAGE_FROZEN
             index = logits.argmax(-1) if greedy else cat.sample()
-        chosen = candidates[torch.arange(len(index)), index]
-        mean = self.residual_net(torch.cat([features, chosen], dim=-1))
+        chosen = batch.candidates[torch.arange(len(index)), index]
+        mean = self.residual_net(torch.cat([batch.features, chosen], dim=-1))
         normal = Normal(mean, self.residual_log_std.exp(), validate_args=False)
         if residual is None:
             if stage == STAGE_TAS:
@@ -463,23 +466,23 @@ class TASResidualPolicy(ActorCriticPolicy):
 
     def forward(self, obs: PyTorchObs, deterministic: bool = False
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        features = self._features(obs)
-        index, residual, log_prob, _ = self._terms(features, None, None, deterministic)
+        batch = self._inputs(obs)
+        index, residual, log_prob, _ = self._terms(batch, None, None, deterministic)
         actions = torch.cat([index.unsqueeze(-1).float(), residual], dim=-1)
-        return actions, self.value_net(features), log_prob
+        return actions, self.value_net(batch.features), log_prob
 
     def evaluate_actions(self, obs: PyTorchObs, actions: torch.Tensor
                          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        features = self._features(obs)
+        batch = self._inputs(obs)
         index = actions[:, 0].round().long().clamp(0, self.layout.k - 1)
-        _, _, log_prob, entropy = self._terms(features, index, actions[:, 1:])
-        return self.value_net(features), log_prob, entropy
+        _, _, log_prob, entropy = self._terms(batch, index, actions[:, 1:])
+        return self.value_net(batch.features), log_prob, entropy
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> torch.Tensor:
         return self.forward(observation, deterministic)[0]
 
     def predict_values(self, obs: PyTorchObs) -> torch.Tensor:
-        return self.value_net(self._features(obs))
+        return self.value_net(self._inputs(obs).features)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
