@@ -157,6 +157,26 @@ def test_cvae_is_stochastic_unless_told_not_to():
     np.testing.assert_array_equal(policy.predict_chunk(obs), policy.predict_chunk(obs))
 
 
+def test_vqbet_samples_codes_unless_told_not_to():
+    policy = make_policy("vqbet")
+    obs = np.ones((64, 2, OBS_DIM))
+    assert policy.is_stochastic
+    assert not np.array_equal(policy.predict_chunk(obs), policy.predict_chunk(obs))
+    policy.config.sample_codes = False
+    assert not policy.is_stochastic
+    greedy = policy.predict_chunk(obs)
+    np.testing.assert_array_equal(greedy, policy.predict_chunk(obs))
+    # Code logits scaled by 1e6 (the most likely code unchanged): sampling now always draws
+    # the most likely code, so it gives the greedy chunk.
+    with torch.no_grad():
+        for head in policy.code_heads:
+            head.weight.mul_(1e6)
+            head.bias.mul_(1e6)
+    np.testing.assert_array_equal(policy.predict_chunk(obs), greedy)
+    policy.config.sample_codes = True
+    np.testing.assert_array_equal(policy.predict_chunk(obs), greedy)
+
+
 def test_wrong_obs_shape_is_a_clear_error():
     policy = make_policy("mlp")
     with pytest.raises(ValueError, match="obs_horizon"):

@@ -11,7 +11,9 @@ checkpoint (so resuming lands in the right phase):
    continuous offset added to the decoded chunk (L1).
 
 At test time codes are sampled from the predicted distributions (``is_stochastic``), decoded and
-offset. The paper's VQ-BeT uses l = 8; the original conditions with a GPT, here an MLP does.
+offset; ``sample_codes=False`` takes the most likely code of each layer instead (a deterministic
+base, with the same weights). The paper's VQ-BeT uses l = 8; the original conditions with a
+GPT, here an MLP does.
 """
 
 from __future__ import annotations
@@ -53,6 +55,8 @@ class VQBeTConfig(ChunkingConfig):
     """Weight of the offset (L1) loss against the code cross-entropies."""
     dropout: float = 0.1
     """Dropout in the prior trunk."""
+    sample_codes: bool = True
+    """Sample each layer's code from the prior (VQ-BeT); false: take the most likely one."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -91,7 +95,7 @@ class VQBeTPolicy(TorchChunkingPolicy):
 
     @property
     def is_stochastic(self) -> bool:
-        return True
+        return self.config.sample_codes
 
     def _quantize(self, latent: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Residual VQ: (codes [B, G], quantized [B, D] (straight-through), codebook loss)."""
@@ -153,7 +157,8 @@ class VQBeTPolicy(TorchChunkingPolicy):
         codes = torch.zeros(len(obs), 0, dtype=torch.long)
         for head in self.code_heads:
             logits = head(torch.cat([features, self._one_hot(codes)], dim=1))
-            code = torch.multinomial(logits.softmax(dim=1), 1)
+            code = (torch.multinomial(logits.softmax(dim=1), 1) if self.config.sample_codes
+                    else logits.argmax(dim=1, keepdim=True))
             codes = torch.cat([codes, code], dim=1)
         offset = self.offset_head(torch.cat([features, self._one_hot(codes)], dim=1))
         return (self._decode(codes) + offset).view(len(obs), self.horizon, self.action_dim)
