@@ -96,3 +96,7 @@ def test_masks_for_maskable_ppo():
 def test_bad_arguments():
     with pytest.raises(ValueError, match="horizon"):
         TASVecEnvWrapper(DummyVecEnv([ChunkPositionEnv]), StepStampChunkPolicy(horizon=3), k=4)
+    venv = TASVecEnvWrapper(DummyVecEnv([ChunkPositionEnv] * 2), StepStampChunkPolicy(horizon=4),
+                            k=2)
+    with pytest.raises(RuntimeError, match=r"step\(\) before reset\(\)"):
+        venv.step(np.zeros(2, dtype=np.int64))

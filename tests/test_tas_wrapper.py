@@ -163,6 +163,8 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="coherence_coef"):
         TASWrapper(ChunkPositionEnv(), base, k=2, coherence_coef=-1.0)
     env = TASWrapper(ChunkPositionEnv(), base, k=2)
+    with pytest.raises(RuntimeError, match=r"step\(\) before reset\(\)"):
+        env.step(0)
     env.reset(seed=0)
     with pytest.raises(ValueError, match="indices"):
         env.step(2)

@@ -221,6 +221,9 @@ class TASEngine:
 
     def select(self, indices: np.ndarray) -> np.ndarray:
         """Pick candidate ``indices`` (one per env); returns the env actions ``[n_envs, A]``."""
+        if not self.cache.step_counts.all():
+            raise RuntimeError("step() before reset(): the TAS wrapper has no candidates until "
+                               "reset() has given it a first observation")
         sel = self.cache.select(indices)
         if self.coherence_coef > 0:
             diff = self.to_selector_units(sel.action) - self.to_selector_units(sel.successor)
