@@ -287,6 +287,7 @@ def render(snapshot: Path, out: Path, figures: Path, intro: str = "") -> str:
               "selector": "Selector architectures, PushT + {col} — paper Table V",
               "coherence": "Coherence penalty λ, PushT + {col} — paper Table VI (on One Leg)",
               "sync": "Synchronous candidates vs TAS, PushT + {col} — paper Fig. 5",
+              "codes": "Sampled or most likely codes, PushT + {col} (not in the paper)",
               "residual": "Residual RL, {col} — paper Fig. 7",
               "mujoco": "MuJoCo {col} ({analogue}) — paper Tables III–IV"}
     def order(key: str) -> tuple[int, int, str]:

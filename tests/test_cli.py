@@ -4,8 +4,12 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
+import torch
 
+from tas_sb3 import load_chunking_policy
+from tas_sb3.chunking import MinMaxNormalizer
 from tas_sb3.cli import main
 
 
@@ -37,6 +41,31 @@ def test_eval_prints_one_table_for_all_baselines_and_tas(tmp_path, capsys):
     assert "pusht-keypoints-mlp on pusht-keypoints" in md and md.count("\n| ") == 6
     assert (out / "tas" / "episodes.json").is_file()
     assert "Vanilla" not in capsys.readouterr().err
+
+
+def test_eval_runs_the_selector_over_the_given_base(tmp_path):
+    torch.manual_seed(0)
+    base = load_chunking_policy("pusht-keypoints-mlp")
+    with torch.no_grad():
+        for param in base.parameters():
+            param.add_(0.05 * torch.randn_like(param))
+    base.save(tmp_path / "other", {"task": "pusht-keypoints"})
+    args = ["eval", "--selector", "pusht-keypoints-mlp-tas", "--executors", "tas",
+            "--episodes", "1", "--n-envs", "1"]
+
+    def trace(out: str) -> list[float]:
+        return json.loads((tmp_path / out / "tas" / "episodes.json").read_text())[0]["trace"]
+
+    assert main([*args, "--out", str(tmp_path / "own")]) == 0
+    assert main([*args, "--policy", "pusht-keypoints-mlp", "--out", str(tmp_path / "named")]) == 0
+    assert main([*args, "--policy", str(tmp_path / "other"), "--out", str(tmp_path / "ev")]) == 0
+    assert trace("named") == trace("own")
+    assert trace("ev") != trace("own")      # the selector chose among the other base's actions
+    # A base that normalizes actions differently would feed the selector other units.
+    base.action_normalizer = MinMaxNormalizer(np.zeros(2), np.full(2, 600.0))
+    base.save(tmp_path / "units", {"task": "pusht-keypoints"})
+    with pytest.raises(SystemExit, match="normalizes its actions differently"):
+        main([*args, "--policy", str(tmp_path / "units")])
 
 
 def test_eval_bid_uses_the_recorded_weak_checkpoint_and_refuses_the_mlp(tmp_path):

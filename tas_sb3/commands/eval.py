@@ -27,6 +27,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from tas_sb3.commands import command_line
 
 EXECUTOR_NAMES = ("open-loop", "closed-loop", "ema", "bid-o", "bid-c", "tas", "tas-sample")
@@ -57,6 +59,22 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     p.add_argument("--out", type=Path, default=None, help="folder for the results")
     p.set_defaults(func=run)
+
+
+def check_same_action_units(trained_on: Any, base: Any, trained_spec: str, spec: str) -> None:
+    """A selector reads candidates in the action units of the base it was trained on; refuse
+    a base that normalizes actions differently (the selector would see other numbers)."""
+    def bounds(policy: Any) -> tuple[Any, Any] | None:
+        norm = getattr(policy, "action_normalizer", None)
+        return None if norm is None else (norm.low, norm.high)
+
+    a, b = bounds(trained_on), bounds(base)
+    same = (a is None) == (b is None) and (a is None or all(
+        np.array_equal(x, y) for x, y in zip(a, b, strict=True)))
+    if not same or base.action_dim != trained_on.action_dim:
+        raise SystemExit(f"the selector was trained on candidates of {trained_spec}; {spec} "
+                         "normalizes its actions differently, so the selector would read other "
+                         "units (give a base with the same action normalizer)")
 
 
 def weak_policy_spec(policy_spec: str, policy: Any) -> str | None:
@@ -124,6 +142,8 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("pass --policy (or --selector, whose base is then evaluated)")
     policy_spec = args.policy or agent.config.base
     policy = load_chunking_policy(policy_spec) if args.policy else agent.base
+    if agent is not None and args.policy is not None:
+        check_same_action_units(agent.base, policy, agent.config.base, policy_spec)
     task_name = args.env or getattr(policy, "metadata", {}).get("task")
     if task_name is None:
         raise SystemExit("the checkpoint records no task: pass --env")
@@ -144,7 +164,7 @@ def run(args: argparse.Namespace) -> int:
     for name in args.executors:
         if name in ("tas", "tas-sample"):
             # tas: the selector's argmax; tas-sample: a draw from its categorical (as in PPO)
-            executor = agent.executor(deterministic=name == "tas")
+            executor = agent.executor(deterministic=name == "tas", base=policy)
         else:
             try:
                 executor = make_executor(name, policy, n_action_steps=args.n_action_steps,

@@ -77,9 +77,11 @@ class TASAgent:
                             f"{type(env).__name__}")
         return TASWrapper(env, self.base, **c.tas_kwargs)
 
-    def executor(self, deterministic: bool = True) -> TASExecutor:
-        """The selector on the evaluation runner's interface (argmax by default)."""
-        return tas_executor(self.model, self.base, self.config, deterministic)
+    def executor(self, deterministic: bool = True, base: Any = None) -> TASExecutor:
+        """The selector on the evaluation runner's interface (argmax by default), over its own
+        base or over ``base`` (e.g. the same weights with another sampler)."""
+        return tas_executor(self.model, self.base if base is None else base, self.config,
+                            deterministic)
 
 
 def _shipped_root() -> Path:
