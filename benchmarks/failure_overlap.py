@@ -7,7 +7,10 @@ or on different ones, as sampling noise would make them? Reads the runner's per-
         runs/tas/s7-dp-3m/final_eval/tas runs/tas/s7-dp-3m/final_eval/base
 
 Prints each evaluation's failures (with their mean length and max coverage), the failures each
-pair shares, and the count expected if the two failed independently at their own rates.
+pair shares, and the count expected if the two failed independently at their own rates. For
+each pair it also compares the two on the same episodes: the seeds only one of them solves
+and the exact McNemar test on those (two-sided p), a paired test that is sharper than
+comparing the two success intervals when both ran the same seeds.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import math
 import statistics
 from pathlib import Path
 
@@ -26,6 +30,13 @@ def failures(folder: Path) -> tuple[dict[int, dict], set[int]]:
         raise SystemExit(f"{folder} holds no episodes.json (an evaluation runner output folder)")
     episodes = {e["seed"]: e for e in json.loads(path.read_text())}
     return episodes, {seed for seed, e in episodes.items() if not e["success"]}
+
+
+def mcnemar_p(only_a: int, only_b: int) -> float:
+    """Two-sided exact McNemar p-value: under equal success rates, each episode that exactly
+    one of the two solves is a fair coin, so ``min(only_a, only_b)`` is Binomial(n, 1/2)."""
+    n, k = only_a + only_b, min(only_a, only_b)
+    return min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2**n) if n else 1.0
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -45,6 +56,9 @@ def main(argv: list[str] | None = None) -> None:
     for (a, (_, fa)), (b, (_, fb)) in itertools.combinations(runs.items(), 2):
         print(f"{a} & {b}: {len(fa & fb)} failures in common "
               f"({len(fa) * len(fb) / n:.1f} expected if independent)")
+        only_a, only_b = len(fb - fa), len(fa - fb)
+        print(f"   solved by {a} only: {only_a}, by {b} only: {only_b} "
+              f"(exact McNemar p = {mcnemar_p(only_a, only_b):.2g})")
 
 
 if __name__ == "__main__":

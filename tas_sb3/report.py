@@ -315,9 +315,8 @@ def render(snapshot: Path, out: Path, figures: Path, intro: str = "") -> str:
         _plot_curves(tas, figures / "pusht-tas-curves.png",
                      "TAS on PushT (keypoints): evaluation success vs env steps")
         lines += ["### TAS success against env steps, all PushT bases", "",
-                  "Periodic evaluations of each run (argmax selector, 100 episodes on the "
-                  "seeds of its config: 100000 … for the MLP, CVAE and DP runs, 300000 … "
-                  "for VQ-BeT), so each point is noisier than the tables' 500 episodes. The paper "
+                  "Periodic evaluations of each run (argmax selector, 100 episodes on seeds "
+                  "100000 …), so each point is noisier than the tables' 500 episodes. The paper "
                   "trains 76.8M env steps per run.", "",
                   "![TAS curves](figures/pusht-tas-curves.png)", ""]
     text = "\n".join(lines).rstrip() + "\n"

@@ -31,6 +31,17 @@ def test_counts_shared_failures_and_the_independent_expectation(tmp_path, capsys
     out = capsys.readouterr().out
     assert "2 of 4 failed (mean length 300, mean max coverage 0.500)" in out
     assert "1 failures in common (1.0 expected if independent)" in out
+    # a solves 102 where b fails, b solves 101 where a fails: one coin each way, p = 1.
+    assert f"solved by {a} only: 1, by {b} only: 1 (exact McNemar p = 1)" in out
+
+
+def test_mcnemar_p_is_the_two_sided_binomial_tail():
+    mcnemar_p = _script().mcnemar_p
+    # 9 of 10 discordant episodes one way: 2 * P(X <= 1), X ~ Bin(10, 1/2) = 2 * 11 / 1024.
+    assert mcnemar_p(9, 1) == pytest.approx(22 / 1024)
+    assert mcnemar_p(1, 9) == mcnemar_p(9, 1)
+    assert mcnemar_p(5, 5) == 1.0 and mcnemar_p(0, 0) == 1.0
+    assert mcnemar_p(20, 0) == pytest.approx(2 / 2**20)
 
 
 def test_refuses_evaluations_of_different_seeds(tmp_path):
