@@ -162,3 +162,15 @@ def test_shipped_diffusion_selector_loads_and_plays():
                       progress=False)
     # DDIM samples, so outcomes are not replayed exactly; the episodes run to their end.
     assert all(e.success or e.length == 300 for e in result.episodes)
+
+
+def test_shipped_vqbet_selector_loads_and_plays():
+    agent = tas_sb3.load_selector("pusht-keypoints-vqbet-tas")
+    assert agent.base.metadata["name"] == "pusht-keypoints-vqbet" and agent.k == 6
+    assert agent.base.is_stochastic and agent.base.horizon == 8
+    env = agent.wrap(agent.make_env())
+    obs, _ = env.reset(seed=300000)
+    assert obs["candidates"].shape == (6, 2) and obs["mask"].tolist() == [1, 0, 0, 0, 0, 0]
+    result = evaluate(agent.executor(), agent.make_env, 2, n_envs=2, base_seed=300000,
+                      progress=False)
+    assert all(e.success or e.length == 300 for e in result.episodes)
