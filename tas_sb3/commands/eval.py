@@ -68,10 +68,13 @@ def check_same_action_units(trained_on: Any, base: Any, trained_spec: str, spec:
         norm = getattr(policy, "action_normalizer", None)
         return None if norm is None else (norm.low, norm.high)
 
+    if base.action_dim != trained_on.action_dim:
+        raise SystemExit(f"the selector was trained on {trained_on.action_dim}-D actions of "
+                         f"{trained_spec}; {spec} has {base.action_dim}-D actions")
     a, b = bounds(trained_on), bounds(base)
     same = (a is None) == (b is None) and (a is None or all(
         np.array_equal(x, y) for x, y in zip(a, b, strict=True)))
-    if not same or base.action_dim != trained_on.action_dim:
+    if not same:
         raise SystemExit(f"the selector was trained on candidates of {trained_spec}; {spec} "
                          "normalizes its actions differently, so the selector would read other "
                          "units (give a base with the same action normalizer)")
