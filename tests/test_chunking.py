@@ -148,24 +148,22 @@ def test_overfits_tiny_dataset(arch, tmp_path):
     assert error.mean() < tolerance, error.mean()
 
 
-def test_cvae_is_stochastic_unless_told_not_to():
-    policy = make_policy("cvae")
-    obs = np.ones((2, 2, OBS_DIM))
-    assert policy.is_stochastic
-    assert not np.array_equal(policy.predict_chunk(obs), policy.predict_chunk(obs))
-    policy.config.sample_prior = False
-    np.testing.assert_array_equal(policy.predict_chunk(obs), policy.predict_chunk(obs))
-
-
-def test_vqbet_samples_codes_unless_told_not_to():
-    policy = make_policy("vqbet")
+@pytest.mark.parametrize("arch, switch", [("cvae", "sample_prior"), ("vqbet", "sample_codes")])
+def test_sampling_bases_are_stochastic_unless_told_not_to(arch, switch):
+    policy = make_policy(arch)
     obs = np.ones((64, 2, OBS_DIM))
     assert policy.is_stochastic
     assert not np.array_equal(policy.predict_chunk(obs), policy.predict_chunk(obs))
-    policy.config.sample_codes = False
+    setattr(policy.config, switch, False)
     assert not policy.is_stochastic
+    np.testing.assert_array_equal(policy.predict_chunk(obs), policy.predict_chunk(obs))
+
+
+def test_vqbet_without_sampling_decodes_the_most_likely_codes():
+    policy = make_policy("vqbet")
+    obs = np.ones((64, 2, OBS_DIM))
+    policy.config.sample_codes = False
     greedy = policy.predict_chunk(obs)
-    np.testing.assert_array_equal(greedy, policy.predict_chunk(obs))
     # Code logits scaled by 1e6 (the most likely code unchanged): sampling now always draws
     # the most likely code, so it gives the greedy chunk.
     with torch.no_grad():

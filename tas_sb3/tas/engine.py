@@ -221,10 +221,11 @@ class TASEngine:
 
     def select(self, indices: np.ndarray) -> np.ndarray:
         """Pick candidate ``indices`` (one per env); returns the env actions ``[n_envs, A]``."""
-        if not self.cache.step_counts.all():
+        try:
+            sel = self.cache.select(indices)
+        except RuntimeError as err:  # the cache holds no chunk: no reset() yet
             raise RuntimeError("step() before reset(): the TAS wrapper has no candidates until "
-                               "reset() has given it a first observation")
-        sel = self.cache.select(indices)
+                               "reset() has given it a first observation") from err
         if self.coherence_coef > 0:
             diff = self.to_selector_units(sel.action) - self.to_selector_units(sel.successor)
             self._penalty = np.where(sel.has_successor,
