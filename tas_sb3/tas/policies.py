@@ -266,6 +266,11 @@ class SelectorInputs(BaseFeaturesExtractor):
         return SelectorBatch(torch.cat(parts, dim=1), per_candidate, mask < 0.5)
 
 
+def masked_logits(selector: nn.Module, batch: SelectorBatch) -> torch.Tensor:
+    """The selector's candidate logits ``[B, k]``, masked candidates at ``MASKED_LOGIT``."""
+    return selector(batch.features, batch.candidates).masked_fill(batch.masked, MASKED_LOGIT)
+
+
 def _rederive_affine(module: SelectorInputs, incompatible_keys: Any) -> None:
     """Load hook (a module-level function, so the module still pickles)."""
     module._derive_affine()
@@ -423,8 +428,7 @@ class _SelectorHooks:
         return batch, self.vf_features_extractor(obs)  # type: ignore[attr-defined]
 
     def _logits(self, batch: SelectorBatch) -> torch.Tensor:
-        return self.selector(batch.features, batch.candidates).masked_fill(batch.masked,
-                                                                            MASKED_LOGIT)
+        return masked_logits(self.selector, batch)
 
     def _distribution(self, batch: SelectorBatch,
                       action_masks: np.ndarray | torch.Tensor | None = None) -> Distribution:

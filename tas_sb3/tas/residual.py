@@ -42,7 +42,6 @@ from tas_sb3.executors.tas import split_joint_action
 from tas_sb3.executors.vanilla import OpenLoopExecutor
 from tas_sb3.tas.engine import SuccessReward
 from tas_sb3.tas.policies import (
-    MASKED_LOGIT,
     CandidateFrame,
     CosineSelector,
     SelectorBatch,
@@ -50,6 +49,7 @@ from tas_sb3.tas.policies import (
     _last,
     _Layout,
     _mlp,
+    masked_logits,
 )
 from tas_sb3.tas.vec import TASVecEnvWrapper
 
@@ -432,8 +432,7 @@ class TASResidualPolicy(ActorCriticPolicy):
         return self._logits(self._inputs(obs))
 
     def _logits(self, batch: SelectorBatch) -> torch.Tensor:
-        return self.selector(batch.features, batch.candidates).masked_fill(batch.masked,
-                                                                            MASKED_LOGIT)
+        return masked_logits(self.selector, batch)
 
     def _terms(self, batch: SelectorBatch, index: torch.Tensor | None, residual: Any,
                deterministic: bool = False
