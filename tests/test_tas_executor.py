@@ -164,13 +164,17 @@ def test_shipped_diffusion_selector_loads_and_plays():
     assert all(e.success or e.length == 300 for e in result.episodes)
 
 
-def test_shipped_vqbet_selector_loads_and_plays():
-    agent = tas_sb3.load_selector("pusht-keypoints-vqbet-tas")
-    assert agent.base.metadata["name"] == "pusht-keypoints-vqbet" and agent.k == 6
-    assert agent.base.is_stochastic and agent.base.horizon == 8
+@pytest.mark.parametrize("name, base, k, horizon", [
+    ("pusht-keypoints-vqbet-tas", "pusht-keypoints-vqbet", 6, 8),
+    ("pusht-keypoints-cvae-tas", "pusht-keypoints-cvae", 8, 32),
+])
+def test_shipped_stochastic_base_selectors_load_and_play(name, base, k, horizon):
+    agent = tas_sb3.load_selector(name)
+    assert agent.base.metadata["name"] == base and agent.k == k
+    assert agent.base.is_stochastic and agent.base.horizon == horizon
     env = agent.wrap(agent.make_env())
     obs, _ = env.reset(seed=300000)
-    assert obs["candidates"].shape == (6, 2) and obs["mask"].tolist() == [1, 0, 0, 0, 0, 0]
+    assert obs["candidates"].shape == (k, 2) and obs["mask"].tolist() == [1] + [0] * (k - 1)
     result = evaluate(agent.executor(), agent.make_env, 2, n_envs=2, base_seed=300000,
                       progress=False)
     assert all(e.success or e.length == 300 for e in result.episodes)
