@@ -150,31 +150,20 @@ def test_load_selector_names_the_shipped_ones():
         tas_sb3.load_selector("no-such-selector")
 
 
-def test_shipped_diffusion_selector_loads_and_plays():
-    agent = tas_sb3.load_selector("pusht-keypoints-diffusion-tas")
-    assert agent.base.metadata["name"] == "pusht-keypoints-diffusion" and agent.k == 8
-    assert agent.base.is_stochastic and agent.config.env == "tas_sb3/PushT-v0"
-    env = agent.wrap(agent.make_env())
-    obs, _ = env.reset(seed=300000)
-    assert obs["candidates"].shape == (8, 2)
-    assert obs["mask"].tolist() == [1, 0, 0, 0, 0, 0, 0, 0]   # one chunk after a reset
-    result = evaluate(agent.executor(), agent.make_env, 2, n_envs=2, base_seed=300000,
-                      progress=False)
-    # DDIM samples, so outcomes are not replayed exactly; the episodes run to their end.
-    assert all(e.success or e.length == 300 for e in result.episodes)
-
-
 @pytest.mark.parametrize("name, base, k, horizon", [
     ("pusht-keypoints-vqbet-tas", "pusht-keypoints-vqbet", 6, 8),
     ("pusht-keypoints-cvae-tas", "pusht-keypoints-cvae", 8, 32),
+    ("pusht-keypoints-diffusion-tas", "pusht-keypoints-diffusion", 8, 32),
 ])
 def test_shipped_stochastic_base_selectors_load_and_play(name, base, k, horizon):
     agent = tas_sb3.load_selector(name)
     assert agent.base.metadata["name"] == base and agent.k == k
     assert agent.base.is_stochastic and agent.base.horizon == horizon
+    assert agent.config.env == "tas_sb3/PushT-v0"
     env = agent.wrap(agent.make_env())
     obs, _ = env.reset(seed=300000)
     assert obs["candidates"].shape == (k, 2) and obs["mask"].tolist() == [1] + [0] * (k - 1)
     result = evaluate(agent.executor(), agent.make_env, 2, n_envs=2, base_seed=300000,
                       progress=False)
+    # The bases sample, so outcomes are not replayed exactly; the episodes run to their end.
     assert all(e.success or e.length == 300 for e in result.episodes)
