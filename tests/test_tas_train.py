@@ -6,6 +6,7 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+from rich.console import Console
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -14,10 +15,12 @@ from tas_sb3.tas.train import (
     PotentialShaping,
     SyncEpisodePPO,
     TASTrainConfig,
+    latest_checkpoint,
     load_base,
     make_train_env,
     open_loop_indices,
     selector_policy_kwargs,
+    train,
     warm_start,
 )
 
@@ -71,6 +74,25 @@ def test_train_run_folder_resume_and_evaluation(tmp_path, capsys):
     assert json.loads((run / "final_eval.json").read_text())["env_steps"] == 768
     assert PPO.load(run / "model.zip").num_timesteps == 768
     assert len((run / "command.txt").read_text().splitlines()) == 2
+
+
+def test_resume_after_an_interruption_continues_from_the_checkpoint(tmp_path):
+    config = toy_config(tmp_path, n_timesteps=512, checkpoint_freq=256, eval_freq=0,
+                        final_eval_episodes=0, warm_start_steps=0,
+                        hyperparams={"n_steps": 32, "batch_size": 64, "n_epochs": 2})
+    train(config, console=Console(quiet=True))
+    run = tmp_path / "run"
+    # A run stopped after logging 512 steps, its last checkpoint at 256.
+    for ckpt in (run / "checkpoints").glob("step_*.zip"):
+        if int(ckpt.stem.split("_")[1]) > 256:
+            ckpt.unlink()
+    assert latest_checkpoint(run) == run / "checkpoints" / "step_256.zip"
+    train(TASTrainConfig.load(run), resume=True, console=Console(quiet=True))
+    # The rows logged after the checkpoint are replaced, not repeated.
+    curve = read_curve(run / "learning_curve.csv")
+    assert [int(r["env_steps"]) for r in curve] == list(range(128, 513, 128))
+    assert [int(r["updates"]) for r in curve] == list(range(1, 5))
+    assert PPO.load(run / "model.zip").num_timesteps == 512
 
 
 def test_new_run_refuses_an_existing_folder(tmp_path):

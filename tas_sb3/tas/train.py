@@ -617,8 +617,16 @@ class TrainMonitor(BaseCallback):
     def _on_training_start(self) -> None:
         self.steps_at_start = self.env_steps
         self.wall_start = time.time()
-        # A resumed run continues its learning curve.
+        # A resumed run continues its learning curve, from its checkpoint: rows logged after
+        # it (a run stopped between checkpoints) are dropped, so the curve stays one history.
         rows = _read_curve(self.curve_path)
+        kept = [r for r in rows if int(r["env_steps"]) <= self.env_steps]
+        if len(kept) < len(rows):
+            with self.curve_path.open("w", newline="") as f:
+                writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+                writer.writeheader()
+                writer.writerows(kept)
+            rows = kept
         if rows:
             self.wall_offset = float(rows[-1]["wall_time_s"])
             self.decisions, self.updates = int(rows[-1]["decisions"]), int(rows[-1]["updates"])
