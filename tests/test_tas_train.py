@@ -65,15 +65,22 @@ def test_train_run_folder_resume_and_evaluation(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "Vanilla-O" in out and "TAS (512 env steps)" in out
 
-    # --resume continues the step count and the learning curve from the run folder's config.
+    # --resume continues the step count and the learning curve from the run folder's config;
+    # of the --hyperparams only the thread count (speed, not recipe) applies.
+    assert config["torch_threads"] == 1
     assert main(["train", "--log-folder", str(tmp_path), "--name", "toy", "--n-timesteps", "768",
-                 "--resume"]) == 0
+                 "--resume", "--hyperparams", "torch_threads:2"]) == 0
+    resumed = json.loads((run / "config.json").read_text())
+    assert resumed["torch_threads"] == 2 and resumed["hyperparams"] == config["hyperparams"]
     curve = read_curve(run / "learning_curve.csv")
     assert [int(r["env_steps"]) for r in curve] == list(range(128, 769, 128))
     assert [int(r["updates"]) for r in curve] == list(range(1, 7))
     assert json.loads((run / "final_eval.json").read_text())["env_steps"] == 768
     assert PPO.load(run / "model.zip").num_timesteps == 768
     assert len((run / "command.txt").read_text().splitlines()) == 2
+    with pytest.raises(SystemExit, match="cannot change k, n_epochs"):
+        main(["train", "--log-folder", str(tmp_path), "--name", "toy", "--k", "4", "--resume",
+              "--hyperparams", "n_epochs:7", "n_steps:32"])
 
 
 def test_resume_after_an_interruption_continues_from_the_checkpoint(tmp_path):

@@ -17,6 +17,7 @@ episodes; everything lands in ``<log-folder>/<name>/`` (see ``tas_sb3.tas.train`
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 from tas_sb3.commands import command_line, parse_key_values
@@ -66,7 +67,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY:VALUE",
                    help="PPO keyword overrides, or TASTrainConfig fields (JSON values)")
     p.add_argument("--resume", action="store_true",
-                   help="continue --name from its latest checkpoint (only --n-timesteps applies)")
+                   help="continue --name from its latest checkpoint; only --n-timesteps and "
+                        "--hyperparams torch_threads:N may differ from the run's config")
     p.set_defaults(func=run)
 
 
@@ -110,10 +112,21 @@ def run(args: argparse.Namespace) -> int:
         if args.name is None:
             raise SystemExit("--resume needs --name (the run folder under --log-folder)")
         config = TASTrainConfig.load(Path(args.log_folder) / args.name)
+        stored = config.to_dict()
+        free = {"n_timesteps", "log_folder", "name", "torch_threads", "hyperparams"}
+        changed = [key for key, value in overrides.items()  # JSON: tuples compare as lists
+                   if key not in free and json.loads(json.dumps(value)) != stored.get(key)]
+        changed += [key for key, value in ppo.items() if value != config.hyperparams.get(key)]
+        if changed:
+            raise SystemExit("--resume continues the run's own recipe; it cannot change "
+                             f"{', '.join(sorted(changed))} (start a new --name instead)")
         # The run continues where it lies now (a run folder may have been moved or copied).
         config = dataclasses.replace(config, log_folder=args.log_folder)
         if args.n_timesteps is not None:
             config = dataclasses.replace(config, n_timesteps=args.n_timesteps)
+        # Threads change the speed of a run, not its recipe, so a resumed run may pick its own.
+        if "torch_threads" in hyperparams:
+            config = dataclasses.replace(config, torch_threads=int(hyperparams["torch_threads"]))
     else:
         config = TASTrainConfig.for_env(args.env, obs_type, **overrides)
     train(config, resume=args.resume, command=command_line("train", args))
