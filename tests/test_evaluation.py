@@ -5,6 +5,7 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 from tas_sb3.evaluation import evaluate, wilson_interval
 from tas_sb3.executors import ClosedLoopExecutor, Executor, ObsHistory, OpenLoopExecutor
@@ -137,6 +138,10 @@ def test_runner_metrics_on_a_known_outcome(n_envs, tmp_path):
                       "length": 7, "total_reward": 7.0, "mean_speed": 7.0,
                       "mean_acceleration": 2.0}
     assert (tmp_path / "episodes.csv").read_text().startswith("episode,seed,success")
+    # Where it ran goes with the numbers: a re-run elsewhere can differ in a few episodes.
+    env = json.loads((tmp_path / "summary.json").read_text())["environment"]
+    assert env["torch"] == torch.__version__ and env["numpy"] == np.__version__
+    assert env["torch_threads"] == torch.get_num_threads() and env["cpu"]
 
 
 class TwoStageByOdds(gym.Env):

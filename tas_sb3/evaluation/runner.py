@@ -18,8 +18,11 @@ keys give NaN (or no subtasks).
 from __future__ import annotations
 
 import csv
+import functools
+import importlib.metadata
 import json
 import math
+import platform
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -33,7 +36,36 @@ from rich.progress import Progress
 
 from tas_sb3.executors.base import Executor
 
-__all__ = ["EpisodeRecord", "EvalResult", "evaluate", "wilson_interval"]
+__all__ = ["EpisodeRecord", "EvalResult", "environment", "evaluate", "wilson_interval"]
+
+_PACKAGES = ("torch", "numpy", "pymunk", "mujoco", "gymnasium", "stable-baselines3")
+
+
+@functools.cache
+def _machine() -> dict[str, str]:
+    cpu = platform.processor()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f
+                        if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    versions = {}
+    for package in _PACKAGES:
+        try:
+            versions[package] = importlib.metadata.version(package)
+        except importlib.metadata.PackageNotFoundError:
+            versions[package] = "not installed"
+    return {"python": platform.python_version(), "platform": platform.platform(), "cpu": cpu,
+            "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(), **versions}
+
+
+def environment() -> dict[str, Any]:
+    """Where an evaluation ran: the CPU, the torch kernels and threads, and the versions of
+    the packages its numbers depend on. A re-run elsewhere plays the same seeds, but float
+    differences between machines or releases can change a few episodes (``docs/results.md``),
+    so every summary records this."""
+    return {**_machine(), "torch_threads": torch.get_num_threads()}
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -76,6 +108,8 @@ class EvalResult:
     """Seconds the evaluation took."""
     base_seed: int | None = None
     """Seed of episode 0 (episode i: base_seed + i)."""
+    environment: dict[str, Any] = field(default_factory=dict)
+    """Where it ran (:func:`environment`); in the summary when known."""
 
     @property
     def n_episodes(self) -> int:
@@ -108,6 +142,8 @@ class EvalResult:
                 kj = sum(e.subtasks_done >= j for e in self.episodes)
                 lo, hi = wilson_interval(kj, n)
                 out[f"sr{j}"], out[f"sr{j}_ci_low"], out[f"sr{j}_ci_high"] = kj / n, lo, hi
+        if self.environment:
+            out["environment"] = self.environment
         return out
 
     def save(self, folder: str | Path) -> Path:
@@ -230,4 +266,5 @@ def evaluate(executor: Executor, make_env: Callable[[], gym.Env], n_episodes: in
     for env in envs:
         env.close()
     records.sort(key=lambda r: r.episode)
-    return EvalResult(name or executor.name, records, time.perf_counter() - started, base_seed)
+    return EvalResult(name or executor.name, records, time.perf_counter() - started, base_seed,
+                      environment())
