@@ -6,6 +6,7 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from rich.console import Console
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -68,8 +69,12 @@ def test_train_run_folder_resume_and_evaluation(tmp_path, capsys):
     # --resume continues the step count and the learning curve from the run folder's config;
     # of the --hyperparams only the thread count (speed, not recipe) applies.
     assert config["torch_threads"] == 1
-    assert main(["train", "--log-folder", str(tmp_path), "--name", "toy", "--n-timesteps", "768",
-                 "--resume", "--hyperparams", "torch_threads:2"]) == 0
+    threads = torch.get_num_threads()
+    try:
+        assert main(["train", "--log-folder", str(tmp_path), "--name", "toy", "--n-timesteps",
+                     "768", "--resume", "--hyperparams", "torch_threads:2"]) == 0
+    finally:
+        torch.set_num_threads(threads)  # train() sets the process's thread count
     resumed = json.loads((run / "config.json").read_text())
     assert resumed["torch_threads"] == 2 and resumed["hyperparams"] == config["hyperparams"]
     curve = read_curve(run / "learning_curve.csv")

@@ -63,7 +63,7 @@ def _machine() -> dict[str, str]:
 def environment() -> dict[str, Any]:
     """Where an evaluation ran: the CPU, the torch kernels and threads, and the versions of
     the packages its numbers depend on. A re-run elsewhere plays the same seeds, but float
-    differences between machines or releases can change a few episodes (``docs/results.md``),
+    differences between machines or releases can change a few episodes (``docs/reproduce.md``),
     so every summary records this."""
     return {**_machine(), "torch_threads": torch.get_num_threads()}
 
