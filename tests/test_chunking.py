@@ -247,8 +247,9 @@ def test_corrupt_or_mismatched_checkpoint_is_a_clear_error(tmp_path):
         load_chunking_policy("no-such-checkpoint")
 
 
-@pytest.mark.parametrize("name", ["pusht-keypoints-mlp", "pusht-keypoints-cvae",
-                                  "pusht-keypoints-vqbet", "pusht-keypoints-diffusion"])
+@pytest.mark.parametrize("name", ["pusht-keypoints-mlp", "pusht-keypoints-mlp-noise",
+                                  "pusht-keypoints-cvae", "pusht-keypoints-vqbet",
+                                  "pusht-keypoints-diffusion"])
 def test_shipped_checkpoints_load_by_name(name):
     assert name in available_checkpoints()
     policy = load_chunking_policy(name)
