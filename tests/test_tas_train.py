@@ -175,8 +175,11 @@ def test_sync_episodes_train_on_exactly_one_episode_per_env(tmp_path):
     assert len(lengths) >= 2
     for per_env in lengths:
         assert np.all((per_env >= 10) & (per_env <= 20))
+    # The episode statistics (rolling success, ep_rew_mean) are the last rollout's episodes,
+    # every env's, not SB3's last 100 to end (with many envs: only the slow failures).
     episodes = [info["l"] for info in model.ep_info_buffer]
-    assert sorted(episodes) == sorted(np.concatenate(lengths).tolist())
+    assert sorted(episodes) == sorted(lengths[-1].tolist())
+    assert len(model.ep_success_buffer) == venv.num_envs
 
 
 def test_sync_episodes_need_n_steps_over_the_time_limit(tmp_path):

@@ -483,10 +483,21 @@ class SyncEpisodePPO(PPO):
     steps an env takes after its episode ended (SB3's ``VecEnv`` auto-resets and steps all envs
     together) are left out of the update and out of the success statistics, though they count
     as env steps. ``n_steps`` must be at least the env's time limit.
+
+    SB3's episode statistics (``ep_info_buffer``, ``ep_success_buffer``: the rolling success
+    rate, ``rollout/ep_rew_mean``) cover exactly the last rollout's ``n_envs`` episodes. With
+    SB3's window of the last 100 episodes to end they would hold the slowest of a rollout —
+    with more than 100 envs, the time-outs only, since successes end early.
     """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, rollout_buffer_class=EpisodeRolloutBuffer, **kwargs)
+
+    def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
+        if self.env is not None and self._stats_window_size != self.env.num_envs:
+            self._stats_window_size = self.env.num_envs
+            self.ep_info_buffer = None  # rebuilt by SB3 with the new window
+        return super()._setup_learn(*args, **kwargs)
 
     def collect_rollouts(self, env: VecEnv, callback: BaseCallback,
                          rollout_buffer: EpisodeRolloutBuffer, n_rollout_steps: int) -> bool:
