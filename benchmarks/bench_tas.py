@@ -150,6 +150,15 @@ def rollout_overhead(base, config: TASTrainConfig, n: int, steps: int) -> None:
     print(f"   selector predict alone (warm caches) at {n} envs: {1e3 * t_lean:.2f} ms (SB3's "
           f"generic predict {1e3 * t_generic:.2f} ms) of a closed-loop step's "
           f"{1e3 * t_closed:.2f} ms")
+    # What the activation costs: torch's CPU tanh is several times dearer than ReLU, and the
+    # action encoder applies it to k × n_envs rows (untrained; the cost does not depend on the
+    # weights, but a ReLU selector would have to be trained and measured before it replaces Tanh).
+    relu = PPO(config.policy, tas_venv, device="cpu", seed=0, policy_kwargs={
+        **selector_policy_kwargs(config, base), "activation_fn": torch.nn.ReLU}).policy
+    t_tanh, t_relu = seconds_per_step(lambda: model.policy.predict(obs, deterministic=False),
+                                      lambda: relu.predict(obs, deterministic=False), n=steps)
+    print(f"   the same selector with ReLU instead of Tanh: {1e3 * t_relu:.2f} ms against "
+          f"{1e3 * t_tanh:.2f} ms")
 
 
 def batching_gain(base, config: TASTrainConfig, n: int, steps: int) -> None:
