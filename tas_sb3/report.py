@@ -289,6 +289,7 @@ def render(snapshot: Path, out: Path, figures: Path, intro: str = "") -> str:
               "sync": "Synchronous candidates vs TAS, PushT + {col} — paper Fig. 5",
               "codes": "Sampled or most likely codes, PushT + {col} (not in the paper)",
               "k": "Number of candidates k, PushT + {col} (not in the paper's tables)",
+              "protocol": "PPO rollouts per update, PushT + {col} (the paper's §V protocol)",
               "residual": "Residual RL, {col} — paper Fig. 7",
               "mujoco": "MuJoCo {col} ({analogue}) — paper Tables III–IV"}
     def order(key: str) -> tuple[int, int, str]:
