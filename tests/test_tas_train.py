@@ -135,6 +135,19 @@ def test_linear_learning_rate_decays_to_zero_over_the_run(tmp_path):
             toy_config(tmp_path, hyperparams={"learning_rate": bad})
 
 
+def test_selector_activation_is_named_in_the_json_config(tmp_path):
+    assert main(["train", *TOY, "--log-folder", str(tmp_path), "--name", "relu",
+                 "--n-timesteps", "128", "--eval-freq", "0", "--final-eval-episodes", "0",
+                 *TINY_PPO, 'policy_kwargs:{"activation_fn":"ReLU"}']) == 0
+    config = json.loads((tmp_path / "relu" / "config.json").read_text())
+    assert config["policy_kwargs"] == {"activation_fn": "ReLU"}
+    policy = PPO.load(tmp_path / "relu" / "model.zip").policy
+    kinds = {type(m) for m in policy.modules()}
+    assert torch.nn.ReLU in kinds and torch.nn.Tanh not in kinds
+    with pytest.raises(ValueError, match=r"'Relu' is not a torch\.nn module"):
+        toy_config(tmp_path, policy_kwargs={"activation_fn": "Relu"})
+
+
 def test_open_loop_indices_continue_the_chunk_then_replan():
     np.testing.assert_array_equal(open_loop_indices(np.array([-1, 0, 3, 6, 7]), 8),
                                   [0, 1, 4, 7, 0])

@@ -159,7 +159,8 @@ class TASTrainConfig:
     policy: str = "TASPolicy"
     """Selector: TASPolicy, ImplicitMLPSelectorPolicy or ExplicitMLPSelectorPolicy."""
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Extra keywords of the selector policy (e.g. ``net_arch``)."""
+    """Extra keywords of the selector policy (e.g. ``net_arch``; ``activation_fn`` by the name
+    of a ``torch.nn`` module, e.g. ``"ReLU"``, so that the config stays JSON)."""
     sparse_reward: bool = True
     """Reward 1 on the step an episode first succeeds, else 0 (as the paper trains)."""
     residual: str = "none"
@@ -246,6 +247,7 @@ class TASTrainConfig:
         if unknown:
             raise ValueError(f"unknown PPO hyperparameters {unknown}; known: {sorted(_PPO_KEYS)}")
         learning_rate_schedule(self.ppo_kwargs["learning_rate"])  # fails early on a bad value
+        _activation(self.policy_kwargs.get("activation_fn"))  # likewise
         if self.name is None:
             env = self.env.split("/")[-1] + (f"-{self.obs_type}" if self.obs_type else "")
             self.name = f"{env}-{self.policy}-k{self.k}-s{self.seed}-{time.strftime('%m%d-%H%M%S')}"
@@ -429,18 +431,32 @@ class PotentialShaping(VecEnvWrapper):
         return obs, shaped.astype(np.float32), dones, infos
 
 
+def _activation(name: Any) -> type[torch.nn.Module]:
+    """``torch.nn.<name>`` for an ``activation_fn`` given by name in a JSON config."""
+    if not isinstance(name, str):
+        return name
+    module = getattr(torch.nn, name, None)
+    if not (isinstance(module, type) and issubclass(module, torch.nn.Module)):
+        raise ValueError(f"policy_kwargs activation_fn: {name!r} is not a torch.nn module "
+                         "(e.g. 'ReLU', 'Tanh')")
+    return module
+
+
 def selector_policy_kwargs(config: TASTrainConfig, base: Any) -> dict[str, Any]:
     """The selector's input frame (and obs bounds) and temperature, plus
-    ``config.policy_kwargs``."""
+    ``config.policy_kwargs`` (an ``activation_fn`` name resolved to its ``torch.nn`` class)."""
+    extra = dict(config.policy_kwargs)
+    if "activation_fn" in extra:
+        extra["activation_fn"] = _activation(extra["activation_fn"])
     if config.finetune:
-        return {"base": config.base, "n_action_steps": config.k, **config.policy_kwargs}
+        return {"base": config.base, "n_action_steps": config.k, **extra}
     if config.residual == "base":
-        return dict(config.policy_kwargs)
+        return extra
     kwargs: dict[str, Any] = {"candidate_frame": CandidateFrame.for_base(
         base, config.frame_reference, config.frame_scale, config.normalize_obs)}
     if config.policy == "TASPolicy":
         kwargs["selector_kwargs"] = {"temperature": config.temperature}
-    return {**kwargs, **config.policy_kwargs}
+    return {**kwargs, **extra}
 
 
 def open_loop_indices(prev_index: np.ndarray, k: int) -> np.ndarray:
