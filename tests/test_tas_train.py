@@ -2,6 +2,7 @@
 
 import csv
 import json
+import shutil
 
 import gymnasium as gym
 import numpy as np
@@ -105,6 +106,23 @@ def test_resume_after_an_interruption_continues_from_the_checkpoint(tmp_path):
     assert [int(r["env_steps"]) for r in curve] == list(range(128, 513, 128))
     assert [int(r["updates"]) for r in curve] == list(range(1, 5))
     assert PPO.load(run / "model.zip").num_timesteps == 512
+
+
+def test_resume_of_a_copied_run_folder_leaves_the_original_untouched(tmp_path):
+    common = [*TOY, "--log-folder", str(tmp_path), "--eval-freq", "0",
+              "--final-eval-episodes", "0"]
+    assert main(["train", *common, "--name", "first", "--n-timesteps", "256", *TINY_PPO]) == 0
+    first = tmp_path / "first"
+    before = {p.relative_to(first): p.read_bytes() for p in first.rglob("*") if p.is_file()}
+    shutil.copytree(first, tmp_path / "longer")
+    assert main(["train", *common, "--name", "longer", "--n-timesteps", "512",
+                 "--resume"]) == 0
+    after = {p.relative_to(first): p.read_bytes() for p in first.rglob("*") if p.is_file()}
+    assert after == before
+    longer = tmp_path / "longer"
+    assert json.loads((longer / "config.json").read_text())["name"] == "longer"
+    assert PPO.load(longer / "model.zip").num_timesteps == 512
+    assert "--name longer --resume" in (longer / "command.txt").read_text().splitlines()[-1]
 
 
 def test_new_run_refuses_an_existing_folder(tmp_path):

@@ -120,8 +120,9 @@ def run(args: argparse.Namespace) -> int:
         if changed:
             raise SystemExit("--resume continues the run's own recipe; it cannot change "
                              f"{', '.join(sorted(changed))} (start a new --name instead)")
-        # The run continues where it lies now (a run folder may have been moved or copied).
-        config = dataclasses.replace(config, log_folder=args.log_folder)
+        # The run continues where it lies now: a run folder may have been moved, or copied
+        # under another name (whose config still names the original, which must stay as is).
+        config = dataclasses.replace(config, log_folder=args.log_folder, name=args.name)
         if args.n_timesteps is not None:
             config = dataclasses.replace(config, n_timesteps=args.n_timesteps)
         # Threads change the speed of a run, not its recipe, so a resumed run may pick its own.

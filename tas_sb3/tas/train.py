@@ -810,6 +810,7 @@ def train(config: TASTrainConfig, resume: bool = False, command: str | None = No
         # reads none of them); a change of shape still fails when the weights are loaded.
         spaces = {"observation_space": venv.observation_space, "action_space": venv.action_space}
         model = algo.load(ckpt, env=venv, device="cpu", custom_objects=spaces)
+        model.tensorboard_log = str(run_dir / "tb")  # the saved one may name another folder
         console.print(f"resuming {run_dir} from {ckpt.name} ({model.num_timesteps:,} env steps)")
     else:
         ppo = config.ppo_kwargs
