@@ -152,7 +152,8 @@ def rollout_overhead(base, config: TASTrainConfig, n: int, steps: int) -> None:
           f"{1e3 * t_closed:.2f} ms")
     # What the activation costs: torch's CPU tanh is several times dearer than ReLU, and the
     # action encoder applies it to k × n_envs rows (untrained; the cost does not depend on the
-    # weights, but a ReLU selector would have to be trained and measured before it replaces Tanh).
+    # weights). Trained, a ReLU selector learns far slower: 38.2% against 57.4% at 9M env steps
+    # (docs/tas.md), so Tanh stays.
     relu = PPO(config.policy, tas_venv, device="cpu", seed=0, policy_kwargs={
         **selector_policy_kwargs(config, base), "activation_fn": torch.nn.ReLU}).policy
     t_tanh, t_relu = seconds_per_step(lambda: model.policy.predict(obs, deterministic=False),
