@@ -122,7 +122,9 @@ def test_resume_of_a_copied_run_folder_leaves_the_original_untouched(tmp_path):
     longer = tmp_path / "longer"
     assert json.loads((longer / "config.json").read_text())["name"] == "longer"
     assert PPO.load(longer / "model.zip").num_timesteps == 512
-    assert "--name longer --resume" in (longer / "command.txt").read_text().splitlines()[-1]
+    commands = (longer / "command.txt").read_text().splitlines()
+    assert commands[-2].startswith(f"# cp -r {tmp_path}/first {tmp_path}/longer")
+    assert "--name longer --resume" in commands[-1]
 
 
 def test_new_run_refuses_an_existing_folder(tmp_path):

@@ -108,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
     ppo = {k: v for k, v in hyperparams.items() if k not in config_fields}
     if ppo:
         overrides["hyperparams"] = ppo
+    branched_from: str | None = None
     if args.resume:
         if args.name is None:
             raise SystemExit("--resume needs --name (the run folder under --log-folder)")
@@ -122,6 +123,7 @@ def run(args: argparse.Namespace) -> int:
                              f"{', '.join(sorted(changed))} (start a new --name instead)")
         # The run continues where it lies now: a run folder may have been moved, or copied
         # under another name (whose config still names the original, which must stay as is).
+        branched_from = config.name if config.name != args.name else None
         config = dataclasses.replace(config, log_folder=args.log_folder, name=args.name)
         if args.n_timesteps is not None:
             config = dataclasses.replace(config, n_timesteps=args.n_timesteps)
@@ -130,5 +132,11 @@ def run(args: argparse.Namespace) -> int:
             config = dataclasses.replace(config, torch_threads=int(hyperparams["torch_threads"]))
     else:
         config = TASTrainConfig.for_env(args.env, obs_type, **overrides)
-    train(config, resume=args.resume, command=command_line("train", args))
+    command = command_line("train", args)
+    if branched_from is not None:
+        # The commands above this line made the run it was copied from.
+        command = (f"# cp -r {args.log_folder}/{branched_from} {args.log_folder}/{args.name}"
+                   f"  (a copy of the run {branched_from!r}, resumed under its own name)\n"
+                   + command)
+    train(config, resume=args.resume, command=command)
     return 0
