@@ -431,8 +431,9 @@ class PotentialShaping(VecEnvWrapper):
         return obs, shaped.astype(np.float32), dones, infos
 
 
-def _activation(name: Any) -> type[torch.nn.Module]:
-    """``torch.nn.<name>`` for an ``activation_fn`` given by name in a JSON config."""
+def _activation(name: Any) -> Any:
+    """``torch.nn.<name>`` for an ``activation_fn`` given by name in a JSON config (anything
+    else, a class or None, as it is)."""
     if not isinstance(name, str):
         return name
     module = getattr(torch.nn, name, None)
