@@ -290,6 +290,8 @@ def render(snapshot: Path, out: Path, figures: Path, intro: str = "") -> str:
               "codes": "Sampled or most likely codes, PushT + {col} (not in the paper)",
               "k": "Number of candidates k, PushT + {col} (not in the paper's tables)",
               "protocol": "PPO rollouts per update, PushT + {col} (the paper's §V protocol)",
+              "discount": "PPO discount γ, PushT + {col} (ResiP's γ = 0.999, whose protocol the "
+                          "paper follows)",
               "residual": "Residual RL, {col} — paper Fig. 7",
               "mujoco": "MuJoCo {col} ({analogue}) — paper Tables III–IV"}
     def order(key: str) -> tuple[int, int, str]:
