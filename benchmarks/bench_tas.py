@@ -14,7 +14,8 @@ CPU seconds of this process (the machine is shared; wall time would count other 
    and on the toy env (whose step costs nothing, leaving the TAS machinery alone), and with a
    diffusion base (reported: on a CPU its denoiser is compute-bound).
 3. PPO ``learn()`` env steps/s at 64 envs with the trainer's PPO settings, and with SB3's
-   defaults for reference (goal ≥ 6,000).
+   defaults for reference (goal ≥ 6,000); then in wall-clock time, with the envs in this
+   process (``DummyVecEnv``) and in child processes (``SubprocVecEnv``, one per env).
 4. Peak resident memory of a fresh process training TAS on 256 PushT envs (goal ≤ 4 GB).
 5. Image PushT with an image MLP base (untrained: the cost does not depend on the weights):
    a TAS step that gets chunks and selector features in one pass
@@ -40,7 +41,7 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.policies import ActorCriticPolicy
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 import tas_sb3
 from tas_sb3 import TASVecEnvWrapper, TASWrapper
@@ -115,12 +116,12 @@ def selector_step(venv: VecEnv, model: PPO | None, execute: bool = True) -> Call
 
 
 def ppo_steps_per_second(venv: VecEnv, base, config: TASTrainConfig, ppo: dict,
-                         timesteps: int) -> float:
+                         timesteps: int, clock: Callable[[], float] = time.process_time) -> float:
     model = PPO(config.policy, venv, policy_kwargs=selector_policy_kwargs(config, base),
                 device="cpu", seed=0, **ppo)
-    start = time.process_time()
+    start = clock()
     model.learn(timesteps)
-    return model.num_timesteps / (time.process_time() - start)
+    return model.num_timesteps / (clock() - start)
 
 
 def rollout_overhead(base, config: TASTrainConfig, n: int, steps: int) -> None:
@@ -274,6 +275,15 @@ def main() -> None:
         print(f"3. PPO learn(), {n} envs: trainer settings {ours:,.0f} env steps/s (n_steps "
               f"{config.ppo_kwargs['n_steps']}, batch {config.ppo_kwargs['batch_size']}, "
               f"{config.ppo_kwargs['n_epochs']} epochs; goal >= 6,000), SB3 defaults {sb3:,.0f}")
+        # Wall clock, since SubprocVecEnv steps its envs in child processes (one per env).
+        walls = {}
+        for name, vec in (("DummyVecEnv", DummyVecEnv), ("SubprocVecEnv", SubprocVecEnv)):
+            venv = TASVecEnvWrapper(vec([pusht] * n), base, k=config.k)
+            walls[name] = ppo_steps_per_second(venv, base, config, config.ppo_kwargs,
+                                               args.ppo_timesteps, clock=time.perf_counter)
+            venv.close()
+        print(f"   wall clock, trainer settings: DummyVecEnv {walls['DummyVecEnv']:,.0f}, "
+              f"SubprocVecEnv (one process per env) {walls['SubprocVecEnv']:,.0f} env steps/s")
     if 4 in args.parts:
         with tempfile.TemporaryDirectory() as folder:
             out = subprocess.run([sys.executable, "-c", _MEMORY_CHILD, args.base, folder],
