@@ -276,14 +276,13 @@ def main() -> None:
               f"{config.ppo_kwargs['n_steps']}, batch {config.ppo_kwargs['batch_size']}, "
               f"{config.ppo_kwargs['n_epochs']} epochs; goal >= 6,000), SB3 defaults {sb3:,.0f}")
         # Wall clock, since SubprocVecEnv steps its envs in child processes (one per env).
-        walls = {}
-        for name, vec in (("DummyVecEnv", DummyVecEnv), ("SubprocVecEnv", SubprocVecEnv)):
-            venv = TASVecEnvWrapper(vec([pusht] * n), base, k=config.k)
-            walls[name] = ppo_steps_per_second(venv, base, config, config.ppo_kwargs,
+        subproc_venv = TASVecEnvWrapper(SubprocVecEnv([pusht] * n), base, k=config.k)
+        dummy, subproc = (ppo_steps_per_second(venv, base, config, config.ppo_kwargs,
                                                args.ppo_timesteps, clock=time.perf_counter)
-            venv.close()
-        print(f"   wall clock, trainer settings: DummyVecEnv {walls['DummyVecEnv']:,.0f}, "
-              f"SubprocVecEnv (one process per env) {walls['SubprocVecEnv']:,.0f} env steps/s")
+                          for venv in (ppo_venv, subproc_venv))
+        subproc_venv.close()
+        print(f"   wall clock, trainer settings: DummyVecEnv {dummy:,.0f}, "
+              f"SubprocVecEnv (one process per env) {subproc:,.0f} env steps/s")
     if 4 in args.parts:
         with tempfile.TemporaryDirectory() as folder:
             out = subprocess.run([sys.executable, "-c", _MEMORY_CHILD, args.base, folder],
