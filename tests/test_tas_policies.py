@@ -165,6 +165,15 @@ def test_candidate_frame_leaves_a_dimension_without_reference_as_it_is():
     np.testing.assert_allclose(inputs(obs)[0].numpy(), [9, 7.5, 1, 1, 1])
 
 
+def test_candidate_frame_repeats_the_obs_bounds_over_an_obs_history():
+    base = StepStampChunkPolicy(obs_horizon=3)
+    base.obs_normalizer = MinMaxNormalizer(np.array([0.0, -1.0]), np.array([4.0, 1.0]))
+    frame = CandidateFrame.for_base(base, (0, -1), 1.0, normalize_obs=True, obs_history=True)
+    assert frame.obs_low == (0, -1) * 3 and frame.obs_high == (4, 1) * 3
+    assert frame.reference_indices == (0, -1)  # the newest observation comes first
+    assert CandidateFrame.for_base(base, None, 1.0, normalize_obs=True).obs_low == (0, -1)
+
+
 def test_reference_mask_is_rebuilt_not_saved_and_old_saves_load():
     base = StepStampChunkPolicy(action_normalizer=MinMaxNormalizer(np.zeros(2), np.full(2, 10.)))
     frame = CandidateFrame.for_base(base, reference_indices=(1, -1), scale=1.0)

@@ -12,6 +12,7 @@ from rich.console import Console
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from tas_sb3 import load_selector
 from tas_sb3.cli import main
 from tas_sb3.tas.train import (
     PotentialShaping,
@@ -259,6 +260,19 @@ def test_synchronous_ablation_trains_and_evaluates_through_the_same_trainer(tmp_
     assert config["synchronous"] is True
     final = json.loads((tmp_path / "sync" / "final_eval.json").read_text())
     assert final["tas"]["n_episodes"] == 4
+
+
+def test_obs_history_trains_evaluates_and_loads_as_trained(tmp_path):
+    assert main(["train", *TOY, "--log-folder", str(tmp_path), "--name", "hist",
+                 "--n-timesteps", "256", "--eval-freq", "0", "--final-eval-episodes", "4",
+                 "--obs-history", *TINY_PPO]) == 0
+    run = tmp_path / "hist"
+    assert json.loads((run / "config.json").read_text())["obs_history"] is True
+    assert json.loads((run / "final_eval.json").read_text())["tas"]["n_episodes"] == 4
+    agent = load_selector(run)
+    env = agent.wrap(agent.make_env())
+    assert env.observation_space["obs"].shape == (2 * 2,)  # c = 2 toy observations of 2
+    assert env.observation_space == agent.model.observation_space
 
 
 def test_mujoco_presets_pick_the_tasks_base_and_an_end_effector_frame():

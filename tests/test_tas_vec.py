@@ -39,10 +39,12 @@ def assert_same(a, b) -> None:
         np.testing.assert_array_equal(a, b)
 
 
-def test_vec_equals_single_env_wrappers_across_auto_resets():
+@pytest.mark.parametrize("kwargs", [KWARGS, {**KWARGS, "obs_history": True}],
+                         ids=["obs", "obs-history"])
+def test_vec_equals_single_env_wrappers_across_auto_resets(kwargs):
     base = CountingPolicy()
-    vec = TASVecEnvWrapper(DummyVecEnv([make_env] * N), base, **KWARGS)
-    single = DummyVecEnv([lambda: TASWrapper(make_env(), CountingPolicy(), **KWARGS)] * N)
+    vec = TASVecEnvWrapper(DummyVecEnv([make_env] * N), base, **kwargs)
+    single = DummyVecEnv([lambda: TASWrapper(make_env(), CountingPolicy(), **kwargs)] * N)
     assert vec.observation_space == single.observation_space
     assert vec.action_space == single.action_space
     vec.seed(7)
@@ -83,6 +85,20 @@ def test_terminal_observation_has_its_own_candidates():
     np.testing.assert_array_equal(terminal["prev_index"], [1, 0, 0, 0])
     np.testing.assert_array_equal(obs["mask"][0], [1, 0, 0, 0])
     np.testing.assert_array_equal(obs["prev_index"][0], [0, 0, 0, 0])
+
+
+def test_terminal_observation_keeps_the_episodes_own_history():
+    env = lambda: ChunkPositionEnv(min_steps=3, max_steps=3)  # noqa: E731
+    vec = TASVecEnvWrapper(DummyVecEnv([env]), StepStampChunkPolicy(horizon=L), k=K,
+                           obs_history=True)
+    first = vec.reset()["obs"][0]
+    for _ in range(3):
+        obs, _, dones, infos = vec.step(np.array([0]))
+    assert dones[0]
+    u = first[1]
+    np.testing.assert_array_equal(infos[0]["terminal_observation"]["obs"], [3, u, 2, u])
+    u_new = obs["obs"][0, 1]
+    np.testing.assert_array_equal(obs["obs"][0], [0, u_new, 0, u_new])
 
 
 def test_masks_for_maskable_ppo():

@@ -111,6 +111,25 @@ def test_history_is_padded_with_the_first_obs_and_encode_replaces_obs():
     np.testing.assert_array_equal(obs["obs"], [4.0])
 
 
+def test_obs_history_stacks_the_bases_observations_newest_first():
+    base = StepStampChunkPolicy(obs_horizon=3)
+    env = TASWrapper(ChunkPositionEnv(max_steps=20), base, k=2, obs_history=True)
+    space = env.observation_space["obs"]
+    assert space.shape == (6,)
+    np.testing.assert_array_equal(space.high, [20, 1] * 3)
+    obs, _ = env.reset(seed=0)
+    u = obs["obs"][1]
+    seen = [obs["obs"]]
+    for _ in range(3):
+        seen.append(env.step(0)[0]["obs"])
+    # Padded with the first observation; then [t, t-1, t-2], the current one first.
+    np.testing.assert_array_equal(seen, [[0, u, 0, u, 0, u], [1, u, 0, u, 0, u],
+                                         [2, u, 1, u, 0, u], [3, u, 2, u, 1, u]])
+    assert all(space.contains(o) for o in seen)
+    with pytest.raises(ValueError, match="encode"):
+        TASWrapper(ChunkPositionEnv(), RecordingPolicy(), k=2, obs_history=True)
+
+
 def test_env_units_without_normalizer():
     env = TASWrapper(ChunkPositionEnv(), StepStampChunkPolicy(horizon=5), k=3,
                      coherence_coef=1.0)

@@ -49,6 +49,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="the RL FineTune baseline: PPO on the base's own weights, in chunks of k")
     p.add_argument("--synchronous", action="store_true",
                    help="ablation: k chunks sampled from one observation every k steps")
+    p.add_argument("--obs-history", action="store_true",
+                   help="the selector sees the base's last c observations, not only the current")
     p.add_argument("--sync-episodes", action="store_true",
                    help="one full episode per env per update (the paper's protocol)")
     p.add_argument("--residual", default=None, choices=["none", "base", "tas-frozen", "joint"],
@@ -100,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
         overrides["sync_episodes"] = True
     if args.synchronous:
         overrides["synchronous"] = True
+    if args.obs_history:
+        overrides["obs_history"] = True
     if args.finetune:
         overrides["finetune"] = True
     config_fields = {f.name for f in dataclasses.fields(TASTrainConfig)}

@@ -47,6 +47,9 @@ class TASExecutor(Executor):
     :param deterministic: argmax (True, the paper's deployment) or sample the selector
     :param residual: for a joint TAS + residual model (actions ``[index, residual…]``), how the
         residual corrects the chosen candidate (a :class:`~tas_sb3.tas.residual.ResidualAction`)
+    :param synchronous: the synchronous-candidates ablation (as in training)
+    :param obs_history: whether the selector observes the base's observation history (as in
+        training)
     """
 
     name = "tas"
@@ -55,10 +58,10 @@ class TASExecutor(Executor):
                  observation_space: spaces.Space, action_space: spaces.Space, k: int = 8,
                  prev_index: bool = True, deterministic: bool = True,
                  residual: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
-                 synchronous: bool = False) -> None:
+                 synchronous: bool = False, obs_history: bool = False) -> None:
         super().__init__(policy)
         self.residual = residual
-        self.synchronous = synchronous
+        self.synchronous, self.obs_history = synchronous, obs_history
         self.selector = selector
         self.observation_space, self.action_space = observation_space, action_space
         self.k, self.prev_index, self.deterministic = k, prev_index, deterministic
@@ -69,7 +72,7 @@ class TASExecutor(Executor):
         super().reset(n_envs)
         self.engine = TASEngine(self.policy, n_envs, self.observation_space, self.action_space,
                                 self.k, prev_index=self.prev_index,
-                                synchronous=self.synchronous)
+                                synchronous=self.synchronous, obs_history=self.obs_history)
         self._started = False
 
     def step_trace(self) -> dict[str, np.ndarray]:

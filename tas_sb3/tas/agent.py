@@ -190,7 +190,8 @@ def _model_card(name: str, config: TASTrainConfig, final: dict[str, Any],
            if config.shaping_coef else ""),
         f"- candidate frame: offsets from obs{list(config.frame_reference or [])} / "
         f"{config.frame_scale}; obs normalized: {config.normalize_obs}; "
-        f"prev_index: {config.prev_index}; warm start: {config.warm_start_steps:,} steps",
+        f"prev_index: {config.prev_index}; obs history: {config.obs_history}; "
+        f"warm start: {config.warm_start_steps:,} steps",
         f"- PPO: {json.dumps(config.ppo_kwargs)}",
         f"- wall time: {wall}",
         "- commands:",

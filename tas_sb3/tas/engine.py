@@ -69,6 +69,10 @@ class TASEngine:
     :param synchronous: the paper's synchronous-candidates ablation instead of TAS's cache: every
         ``k`` steps, ``k`` chunks sampled from the same observation (see
         :class:`~tas_sb3.tas.cache.SyncCandidateCache`)
+    :param obs_history: ``"obs"`` holds the base's last ``c`` observations, newest first,
+        flattened (``c × obs_dim``), rather than the current one: the selector then sees
+        motion (PushT's keypoints hold positions only). Newest first keeps the first
+        ``obs_dim`` entries the current observation, which a candidate frame's reference reads.
     """
 
     def __init__(
@@ -82,6 +86,7 @@ class TASEngine:
         sparse_reward: bool = False,
         prev_index: bool = True,
         synchronous: bool = False,
+        obs_history: bool = False,
     ) -> None:
         check_chunking_policy(base)
         check_action_space(base, action_space, "TAS selects among continuous actions")
@@ -106,6 +111,10 @@ class TASEngine:
         self._predict_and_encode = (getattr(base, "predict_chunk_and_encode", None)
                                     if self._encode is not None and not synchronous else None)
         self.synchronous = synchronous
+        if obs_history and self._encode is not None:
+            raise ValueError("obs_history stacks raw observations; this base has encode(), "
+                             "and the selector observes its features instead")
+        self.obs_history = obs_history
         cache_class = SyncCandidateCache if synchronous else CandidateCache
         self.cache = cache_class(n_envs, self.k, base.horizon, base.action_dim)
         self._history = np.zeros((n_envs, base.obs_horizon, *observation_space.shape),
@@ -117,6 +126,11 @@ class TASEngine:
         if self._encode is None:
             self._features = None
             obs_space = observation_space
+            if obs_history:
+                c = base.obs_horizon
+                obs_space = spaces.Box(np.tile(observation_space.low.reshape(-1), c),
+                                       np.tile(observation_space.high.reshape(-1), c),
+                                       dtype=observation_space.dtype)
         else:
             # The feature size is only known by asking the encoder once.
             probe = self._encode_batch(self._history[:1])
@@ -195,7 +209,12 @@ class TASEngine:
         mask = self.cache.mask(envs)
         cands = self.to_selector_units(self.cache.candidates(envs))
         cands[~mask] = 0.0
-        obs = self._history[envs, -1] if self._features is None else self._features[envs]
+        if self._features is not None:
+            obs = self._features[envs]
+        elif self.obs_history:
+            obs = self._history[envs, ::-1].reshape(len(envs), -1)
+        else:
+            obs = self._history[envs, -1]
         out = {"obs": obs, "candidates": cands.astype(np.float32),
                "mask": mask.astype(np.float32)}
         if self.prev_index:

@@ -98,7 +98,8 @@ class CandidateFrame:
 
     @classmethod
     def for_base(cls, base: Any, reference_indices: Sequence[int] | None,
-                 scale: float | Sequence[float], normalize_obs: bool = False) -> CandidateFrame:
+                 scale: float | Sequence[float], normalize_obs: bool = False,
+                 obs_history: bool = False) -> CandidateFrame:
         """The frame for candidates of ``base`` as TAS observes them.
 
         :param base: the chunking policy the wrapper uses
@@ -107,14 +108,18 @@ class CandidateFrame:
             normalized units when the base has an ``action_normalizer``
         :param normalize_obs: map the obs to [-1, 1] with the base's ``obs_normalizer`` (when it
             has one and TAS observes raw observations, i.e. the base has no ``encode()``)
+        :param obs_history: the wrapper's ``"obs"`` stacks the base's ``c`` observations
+            (``obs_history=True``): the obs bounds repeat ``c`` times; the reference indices
+            still name entries of the newest observation, which comes first
         """
         indices = None if reference_indices is None else tuple(int(i) for i in reference_indices)
         scale = np.broadcast_to(np.asarray(scale, dtype=np.float64), (base.action_dim,))
         obs_bounds: dict[str, tuple[float, ...]] = {}
         obs_normalizer = getattr(base, "obs_normalizer", None)
         if normalize_obs and obs_normalizer is not None and not hasattr(base, "encode"):
-            obs_bounds = {"obs_low": tuple(obs_normalizer.low.reshape(-1).tolist()),
-                          "obs_high": tuple(obs_normalizer.high.reshape(-1).tolist())}
+            frames = base.obs_horizon if obs_history else 1
+            obs_bounds = {key: tuple(np.tile(bound.reshape(-1), frames).tolist()) for key, bound
+                          in (("obs_low", obs_normalizer.low), ("obs_high", obs_normalizer.high))}
         normalizer = getattr(base, "action_normalizer", None)
         if normalizer is None:
             return cls(indices, tuple(scale.tolist()), **obs_bounds)

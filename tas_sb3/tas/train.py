@@ -153,6 +153,9 @@ class TASTrainConfig:
     """Map the obs to [-1, 1] with the base's obs bounds for the selector (pixels saturate tanh)."""
     prev_index: bool = True
     """Show the selector the index it executed last (and flag the SAME candidate)."""
+    obs_history: bool = False
+    """Show the selector the base's last ``c`` observations (newest first), not only the
+    current one: motion, which one PushT keypoint frame does not hold."""
     synchronous: bool = False
     """The synchronous-candidates ablation (paper §V-E): ``k`` chunks sampled from one
     observation every ``k`` steps instead of TAS's cache of chunks from ``k`` timesteps."""
@@ -309,7 +312,7 @@ class TASTrainConfig:
         """The TAS wrappers' keywords for this run (``TASWrapper`` and ``TASVecEnvWrapper``)."""
         return {"k": self.k, "coherence_coef": self.coherence_coef,
                 "sparse_reward": self.sparse_reward, "prev_index": self.prev_index,
-                "synchronous": self.synchronous}
+                "synchronous": self.synchronous, "obs_history": self.obs_history}
 
     @property
     def ppo_kwargs(self) -> dict[str, Any]:
@@ -454,7 +457,8 @@ def selector_policy_kwargs(config: TASTrainConfig, base: Any) -> dict[str, Any]:
     if config.residual == "base":
         return extra
     kwargs: dict[str, Any] = {"candidate_frame": CandidateFrame.for_base(
-        base, config.frame_reference, config.frame_scale, config.normalize_obs)}
+        base, config.frame_reference, config.frame_scale, config.normalize_obs,
+        config.obs_history)}
     if config.policy == "TASPolicy":
         kwargs["selector_kwargs"] = {"temperature": config.temperature}
     return {**kwargs, **extra}
@@ -899,7 +903,7 @@ def tas_executor(model: PPO, base: Any, config: TASTrainConfig,
                 else ResidualAction(base, spaces_[1], config.residual_scale))
     return TASExecutor(model, base, *spaces_, k=config.k, prev_index=config.prev_index,
                        deterministic=deterministic, residual=residual,
-                       synchronous=config.synchronous)
+                       synchronous=config.synchronous, obs_history=config.obs_history)
 
 
 def final_evaluation(model: PPO, base: Any, config: TASTrainConfig,

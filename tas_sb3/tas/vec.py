@@ -42,6 +42,8 @@ class TASVecEnvWrapper(VecEnvWrapper):
     :param prev_index: add the ``"prev_index"`` key (what the selector executed last)
     :param synchronous: the synchronous-candidates ablation (``k`` chunks sampled from one
         observation every ``k`` steps) instead of TAS's multi-timestep cache
+    :param obs_history: ``"obs"`` holds the base's last ``c`` observations, newest first,
+        flattened (see :class:`~tas_sb3.tas.engine.TASEngine`)
     """
 
     def __init__(
@@ -53,10 +55,11 @@ class TASVecEnvWrapper(VecEnvWrapper):
         sparse_reward: bool = False,
         prev_index: bool = True,
         synchronous: bool = False,
+        obs_history: bool = False,
     ) -> None:
         engine = TASEngine(base_policy, venv.num_envs, venv.observation_space, venv.action_space,
                            k, coherence_coef, sparse_reward, prev_index,
-                           synchronous)
+                           synchronous, obs_history)
         super().__init__(venv, engine.observation_space, spaces.Discrete(engine.k))
         self.engine = engine
         self.base_policy = base_policy

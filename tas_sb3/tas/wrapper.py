@@ -60,6 +60,8 @@ class TASWrapper(gym.Wrapper[dict[str, np.ndarray], np.int64, Any, Any]):
     :param prev_index: add the ``"prev_index"`` key (what the selector executed last)
     :param synchronous: the synchronous-candidates ablation (``k`` chunks sampled from one
         observation every ``k`` steps) instead of TAS's multi-timestep cache
+    :param obs_history: ``"obs"`` holds the base's last ``c`` observations, newest first,
+        flattened (see :class:`~tas_sb3.tas.engine.TASEngine`)
     """
 
     def __init__(
@@ -71,10 +73,12 @@ class TASWrapper(gym.Wrapper[dict[str, np.ndarray], np.int64, Any, Any]):
         sparse_reward: bool = False,
         prev_index: bool = True,
         synchronous: bool = False,
+        obs_history: bool = False,
     ) -> None:
         super().__init__(env)
         self.engine = TASEngine(base_policy, 1, env.observation_space, env.action_space, k,
-                                coherence_coef, sparse_reward, prev_index, synchronous)
+                                coherence_coef, sparse_reward, prev_index, synchronous,
+                                obs_history)
         self.base_policy = base_policy
         self.k = self.engine.k
         self.action_space = gym.spaces.Discrete(self.k)
