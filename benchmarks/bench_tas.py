@@ -15,7 +15,9 @@ CPU seconds of this process (the machine is shared; wall time would count other 
    diffusion base (reported: on a CPU its denoiser is compute-bound).
 3. PPO ``learn()`` env steps/s at 64 envs with the trainer's PPO settings, and with SB3's
    defaults for reference (goal ≥ 6,000); then in wall-clock time, with the envs in this
-   process (``DummyVecEnv``) and in child processes (``SubprocVecEnv``, one per env).
+   process (``DummyVecEnv``), in child processes (``SubprocVecEnv``, one per env) and in one
+   worker process per CPU, each stepping a block of envs (``ShardedVecEnv``; also with as many
+   torch threads for the PPO update, when the workers wait).
 4. Peak resident memory of a fresh process training TAS on 256 PushT envs (goal ≤ 4 GB).
 5. Image PushT with an image MLP base (untrained: the cost does not depend on the weights):
    a TAS step that gets chunks and selector features in one pass
@@ -44,7 +46,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 import tas_sb3
-from tas_sb3 import TASVecEnvWrapper, TASWrapper
+from tas_sb3 import ShardedVecEnv, TASVecEnvWrapper, TASWrapper
 from tas_sb3.envs.toy import ChunkPositionEnv
 from tas_sb3.executors import ClosedLoopExecutor
 from tas_sb3.tas.train import TASTrainConfig, load_base, selector_policy_kwargs
@@ -275,14 +277,26 @@ def main() -> None:
         print(f"3. PPO learn(), {n} envs: trainer settings {ours:,.0f} env steps/s (n_steps "
               f"{config.ppo_kwargs['n_steps']}, batch {config.ppo_kwargs['batch_size']}, "
               f"{config.ppo_kwargs['n_epochs']} epochs; goal >= 6,000), SB3 defaults {sb3:,.0f}")
-        # Wall clock, since SubprocVecEnv steps its envs in child processes (one per env).
+        # Wall clock, since the other VecEnvs step their envs in child processes.
+        workers = os.cpu_count() or 1
         subproc_venv = TASVecEnvWrapper(SubprocVecEnv([pusht] * n), base, k=config.k)
-        dummy, subproc = (ppo_steps_per_second(venv, base, config, config.ppo_kwargs,
+        sharded_venv = TASVecEnvWrapper(ShardedVecEnv([pusht] * n, workers), base, k=config.k)
+        dummy, subproc, sharded = (
+            ppo_steps_per_second(venv, base, config, config.ppo_kwargs, args.ppo_timesteps,
+                                 clock=time.perf_counter)
+            for venv in (ppo_venv, subproc_venv, sharded_venv))
+        # The workers wait while PPO updates, so the update may take every core.
+        torch.set_num_threads(workers)
+        sharded_threads = ppo_steps_per_second(sharded_venv, base, config, config.ppo_kwargs,
                                                args.ppo_timesteps, clock=time.perf_counter)
-                          for venv in (ppo_venv, subproc_venv))
+        torch.set_num_threads(1)
         subproc_venv.close()
+        sharded_venv.close()
         print(f"   wall clock, trainer settings: DummyVecEnv {dummy:,.0f}, "
-              f"SubprocVecEnv (one process per env) {subproc:,.0f} env steps/s")
+              f"SubprocVecEnv (one process per env) {subproc:,.0f}, ShardedVecEnv ({workers} "
+              f"workers) {sharded:,.0f} -> {sharded / dummy:.2f}x DummyVecEnv, and with "
+              f"{workers} torch threads {sharded_threads:,.0f} env steps/s "
+              f"-> {sharded_threads / dummy:.2f}x (goal >= 6,000)")
     if 4 in args.parts:
         with tempfile.TemporaryDirectory() as folder:
             out = subprocess.run([sys.executable, "-c", _MEMORY_CHILD, args.base, folder],

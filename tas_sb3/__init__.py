@@ -15,6 +15,7 @@ from tas_sb3.data import (
     load_pusht_demos,
     load_pusht_image_demos,
 )
+from tas_sb3.envs.sharded import ShardedVecEnv
 from tas_sb3.finetune import register_finetune_policy
 from tas_sb3.tas import (
     CandidateCache,
@@ -44,7 +45,7 @@ register_finetune_policy()  # "FineTunePolicy"
 __all__ = ["PUSHT_IMAGE_LAYOUT", "CandidateCache", "CandidateFrame", "ChunkingPolicy",
            "ExplicitMLPSelectorPolicy", "ImageObsLayout", "ImageObsStore",
            "ImplicitMLPSelectorPolicy", "MinMaxNormalizer", "ReplayBuffer", "ResidualPolicy",
-           "ResidualVecEnvWrapper", "ResidualWrapper", "TASAgent", "TASPolicy",
+           "ResidualVecEnvWrapper", "ResidualWrapper", "ShardedVecEnv", "TASAgent", "TASPolicy",
            "TASResidualPolicy", "TASResidualVecEnvWrapper", "TASVecEnvWrapper", "TASWrapper",
            "__version__", "load_chunking_policy", "load_pusht_demos", "load_pusht_image_demos",
            "load_selector", "register_policies", "register_residual_policies"]

@@ -51,6 +51,7 @@ from stable_baselines3.common.vec_env import (
 )
 
 from tas_sb3.chunking import load_chunking_policy
+from tas_sb3.envs.sharded import ShardedVecEnv
 from tas_sb3.evaluation import EvalResult, evaluate
 from tas_sb3.executors.base import Executor
 from tas_sb3.executors.tas import TASExecutor
@@ -81,6 +82,10 @@ __all__ = [
     "tas_executor",
     "train",
 ]
+
+VEC_ENVS = ("dummy", "sharded", "subproc")
+"""The values of ``TASTrainConfig.vec_env``."""
+
 
 DEFAULT_PPO: dict[str, Any] = {
     "learning_rate": 1e-3,
@@ -188,7 +193,11 @@ class TASTrainConfig:
     n_envs: int = 64
     """Parallel training envs."""
     vec_env: str = "dummy"
-    """``dummy`` (one process) or ``subproc`` (pays off only for envs slower than ~250 µs/step)."""
+    """``dummy`` (one process), ``sharded`` (``n_workers`` processes, each stepping a block of
+    envs: :class:`~tas_sb3.envs.sharded.ShardedVecEnv`) or ``subproc`` (SB3's, one process
+    per env: pays off only for envs slower than ~250 µs/step)."""
+    n_workers: int | None = None
+    """``sharded``: worker processes (None: the CPU count)."""
     n_timesteps: int = 500_000
     """Env steps to train for, warm start included."""
     seed: int = 0
@@ -239,8 +248,10 @@ class TASTrainConfig:
                              "selects nothing")
         if self.init_selector and self.residual not in ("tas-frozen", "joint"):
             raise ValueError("init_selector starts the selector of a tas-frozen or joint run")
-        if self.vec_env not in ("dummy", "subproc"):
-            raise ValueError(f"vec_env must be 'dummy' or 'subproc', got {self.vec_env!r}")
+        if self.vec_env not in VEC_ENVS:
+            raise ValueError(f"vec_env must be one of {sorted(VEC_ENVS)}, got {self.vec_env!r}")
+        if self.n_workers is not None and self.vec_env != "sharded":
+            raise ValueError(f"n_workers applies to vec_env='sharded', not {self.vec_env!r}")
         if self.n_envs < 1 or self.n_timesteps < 1:
             raise ValueError("n_envs and n_timesteps must be >= 1")
         if not 0.0 <= self.warm_start_smoothing < 1.0:
@@ -369,6 +380,13 @@ def make_env(config: TASTrainConfig) -> gym.Env:
     return gym.make(config.env, **obs_kwargs, **config.env_kwargs)
 
 
+def make_vec_env(config: TASTrainConfig, fns: list[Callable[[], gym.Env]]) -> VecEnv:
+    """The raw envs ``fns`` as the VecEnv ``config.vec_env`` names."""
+    if config.vec_env == "sharded":
+        return ShardedVecEnv(fns, config.n_workers)
+    return DummyVecEnv(fns) if config.vec_env == "dummy" else SubprocVecEnv(fns)
+
+
 def make_train_env(config: TASTrainConfig, base: Any) -> VecEnv:
     """``n_envs`` task envs → :class:`TASVecEnvWrapper` (one batched base call per step; or the
     residual wrapper of ``config.residual``) → ``VecMonitor`` (episode returns, lengths and
@@ -376,10 +394,8 @@ def make_train_env(config: TASTrainConfig, base: Any) -> VecEnv:
     if config.finetune:
         fns = [lambda: ChunkMacroWrapper(make_env(config), base, config.k,
                                          config.sparse_reward)] * config.n_envs
-        venv = DummyVecEnv(fns) if config.vec_env == "dummy" else SubprocVecEnv(fns)
-        return VecMonitor(venv, info_keywords=("is_success",))
-    fns = [lambda: make_env(config)] * config.n_envs
-    venv = DummyVecEnv(fns) if config.vec_env == "dummy" else SubprocVecEnv(fns)
+        return VecMonitor(make_vec_env(config, fns), info_keywords=("is_success",))
+    venv = make_vec_env(config, [lambda: make_env(config)] * config.n_envs)
     tas_kwargs = config.tas_kwargs
     tas: VecEnv
     if config.residual == "none":
