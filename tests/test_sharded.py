@@ -6,7 +6,9 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from gymnasium.wrappers import TimeLimit
+from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from tas_sb3 import ShardedVecEnv, TASVecEnvWrapper
@@ -116,15 +118,25 @@ def test_bad_arguments():
     venv.close()
 
 
-def test_trainer_runs_on_sharded_envs(tmp_path):
+def test_trainer_on_sharded_envs_learns_exactly_what_it_learns_on_dummy_envs(tmp_path):
     toy = ["--env", "tas_sb3/ChunkPositionToy-v0", "--obs-type", "none",
-           "--base", "tas_sb3.envs.toy:StepStampChunkPolicy", "--k", "6", "--n-envs", "4"]
-    assert main(["train", *toy, "--log-folder", str(tmp_path), "--name", "sharded",
-                 "--n-timesteps", "256", "--eval-freq", "0", "--final-eval-episodes", "4",
-                 "--hyperparams", "vec_env:sharded", "n_workers:2", "n_steps:32",
-                 "batch_size:64", "n_epochs:2"]) == 0
+           "--base", "tas_sb3.envs.toy:StepStampChunkPolicy", "--k", "6", "--n-envs", "4",
+           "--log-folder", str(tmp_path), "--eval-freq", "0", "--final-eval-episodes", "0",
+           "--seed", "2"]
+    ppo = ["n_steps:32", "batch_size:64", "n_epochs:2"]
+    assert main(["train", *toy, "--name", "dummy", "--n-timesteps", "256",
+                 "--hyperparams", *ppo]) == 0
+    assert main(["train", *toy, "--name", "sharded", "--n-timesteps", "256",
+                 "--hyperparams", "vec_env:sharded", "n_workers:2", *ppo]) == 0
     config = json.loads((tmp_path / "sharded" / "config.json").read_text())
     assert config["vec_env"] == "sharded" and config["n_workers"] == 2
+    a, b = (PPO.load(tmp_path / name / "model.zip").policy.state_dict()
+            for name in ("dummy", "sharded"))
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+    # Speed settings, not the recipe: a run may switch to worker processes when it resumes.
+    assert main(["train", *toy, "--name", "dummy", "--n-timesteps", "384", "--resume",
+                 "--hyperparams", "vec_env:sharded", "n_workers:2"]) == 0
+    assert json.loads((tmp_path / "dummy" / "config.json").read_text())["vec_env"] == "sharded"
     with pytest.raises(ValueError, match="n_workers applies"):
-        main(["train", *toy, "--log-folder", str(tmp_path), "--name", "bad",
-              "--hyperparams", "n_workers:2"])
+        main(["train", *toy, "--name", "bad", "--hyperparams", "n_workers:2"])

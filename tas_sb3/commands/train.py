@@ -70,7 +70,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="PPO keyword overrides, or TASTrainConfig fields (JSON values)")
     p.add_argument("--resume", action="store_true",
                    help="continue --name from its latest checkpoint; only --n-timesteps and "
-                        "--hyperparams torch_threads:N may differ from the run's config")
+                        "--hyperparams torch_threads, vec_env and n_workers may differ from "
+                        "the run's config")
     p.set_defaults(func=run)
 
 
@@ -118,7 +119,8 @@ def run(args: argparse.Namespace) -> int:
             raise SystemExit("--resume needs --name (the run folder under --log-folder)")
         config = TASTrainConfig.load(Path(args.log_folder) / args.name)
         stored = config.to_dict()
-        free = {"n_timesteps", "log_folder", "name", "torch_threads", "hyperparams"}
+        speed = ("torch_threads", "vec_env", "n_workers")
+        free = {"n_timesteps", "log_folder", "name", "hyperparams", *speed}
         changed = [key for key, value in overrides.items()  # JSON: tuples compare as lists
                    if key not in free and json.loads(json.dumps(value)) != stored.get(key)]
         changed += [key for key, value in ppo.items() if value != config.hyperparams.get(key)]
@@ -131,9 +133,11 @@ def run(args: argparse.Namespace) -> int:
         config = dataclasses.replace(config, log_folder=args.log_folder, name=args.name)
         if args.n_timesteps is not None:
             config = dataclasses.replace(config, n_timesteps=args.n_timesteps)
-        # Threads change the speed of a run, not its recipe, so a resumed run may pick its own.
-        if "torch_threads" in hyperparams:
-            config = dataclasses.replace(config, torch_threads=int(hyperparams["torch_threads"]))
+        # Threads and processes change the speed of a run, not its recipe (a ShardedVecEnv
+        # steps exactly as a DummyVecEnv), so a resumed run may pick its own.
+        picked = {key: hyperparams[key] for key in speed if key in hyperparams}
+        if picked:
+            config = dataclasses.replace(config, **picked)
     else:
         config = TASTrainConfig.for_env(args.env, obs_type, **overrides)
     command = command_line("train", args)
