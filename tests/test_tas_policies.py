@@ -165,6 +165,26 @@ def test_candidate_frame_leaves_a_dimension_without_reference_as_it_is():
     np.testing.assert_allclose(inputs(obs)[0].numpy(), [9, 7.5, 1, 1, 1])
 
 
+def test_rollout_tanh_is_torchs_tanh_and_training_uses_torchs_own():
+    from tas_sb3.tas.policies import _Tanh
+
+    x = torch.linspace(-30, 30, 100_001)
+    with torch.no_grad():
+        torch.testing.assert_close(_Tanh()(x), torch.tanh(x), rtol=0, atol=2e-7)
+    x = x.requires_grad_()
+    y = _Tanh()(x)
+    assert y.grad_fn.name() == "TanhBackward0"
+    torch.testing.assert_close(y, torch.tanh(x), rtol=0, atol=0)
+    # A selector gives the same logits in a rollout (no autograd) as in its update.
+    model = PPO("TASPolicy", make_venv(2), n_steps=8, batch_size=8, seed=0)
+    assert any(isinstance(m, _Tanh) for m in model.policy.selector.modules())
+    venv = model.get_env()
+    obs, _ = model.policy.obs_to_tensor(venv.reset())
+    with torch.no_grad():
+        rollout = model.policy.selector_logits(obs)
+    torch.testing.assert_close(model.policy.selector_logits(obs), rollout, rtol=0, atol=1e-5)
+
+
 def test_candidate_frame_repeats_the_obs_bounds_over_an_obs_history():
     base = StepStampChunkPolicy(obs_horizon=3)
     base.obs_normalizer = MinMaxNormalizer(np.array([0.0, -1.0]), np.array([4.0, 1.0]))

@@ -297,8 +297,22 @@ class _MLP(nn.Sequential):
         return x
 
 
+class _Tanh(nn.Tanh):
+    """``nn.Tanh`` that, without autograd (rollouts, ``predict``), computes ``2 σ(2x) − 1``:
+    the same function (within 2e-7), at about half the cost of torch's CPU ``tanh``, the
+    selector's dearest op at rollout time (``benchmarks/bench_tas.py`` part 1). With autograd
+    (PPO's update) it is torch's ``tanh``, whose backward is cheaper."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if torch.is_grad_enabled() and x.requires_grad:
+            return torch.tanh(x)
+        return torch.sigmoid(x * 2.0).mul_(2.0).sub_(1.0)
+
+
 def _mlp(in_dim: int, hidden: Sequence[int], activation: type[nn.Module], out_dim: int
          ) -> nn.Sequential:
+    if activation is nn.Tanh:
+        activation = _Tanh
     layers: list[nn.Module] = []
     for width in hidden:
         layers += [nn.Linear(in_dim, width), activation()]
