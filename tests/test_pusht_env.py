@@ -108,6 +108,40 @@ def test_agent_position_tracked_exactly():
         assert tuple(env._agent.position) == (env._px, env._py)
 
 
+def _public_api_step(env: PushTEnv, action: np.ndarray) -> tuple[float, float, float]:
+    """One control step through pymunk's public API (Body.velocity, Space.step), as the env
+    stepped before it called chipmunk directly; returns the block pose."""
+    from tas_sb3.envs.pusht import _KP, _KV, _SIM_DT, _SUBSTEPS
+
+    agent = env._agent
+    vx, vy = agent.velocity
+    px, py = agent.position
+    for _ in range(_SUBSTEPS):
+        vx += (_KP * (action[0] - px) + _KV * (0.0 - vx)) * _SIM_DT
+        vy += (_KP * (action[1] - py) + _KV * (0.0 - vy)) * _SIM_DT
+        agent.velocity = (vx, vy)
+        env._space.step(_SIM_DT)
+        px, py = agent.position
+    return (*env._block.position, env._block.angle)
+
+
+def test_direct_chipmunk_substeps_equal_pymunks_public_api():
+    fast, slow = PushTEnv(), PushTEnv()
+    fast.reset(seed=5)
+    slow.reset(seed=5)
+    # Aim at the block, so that most steps push it (contacts, the costly part of the physics).
+    rng = np.random.default_rng(5)
+    pushed = 0
+    for _ in range(150):
+        target = np.array(fast._block.position) + rng.normal(0, 40, 2)
+        target = np.clip(target, 0, 512)
+        fast.step(target)
+        pushed += fast._n_contacts > 0
+        assert (*fast._block.position, fast._block.angle) == _public_api_step(slow, target)
+        assert tuple(fast._agent.position) == tuple(slow._agent.position)
+    assert pushed > 50
+
+
 @pytest.mark.parametrize(
     ("action", "match"),
     [

@@ -128,19 +128,31 @@ class PushTEnv(gym.Env):
 
     def step(self, action):
         tx, ty = _check_action(action)
-        agent, space = self._agent, self._space
+        space = self._space
         vx, vy, px, py = self._vx, self._vy, self._px, self._py
         self._contacts = 0
         # Plain float PD arithmetic, identical to the original's numpy/Vec2d mix in value but
         # ~10× cheaper. The kinematic agent moves exactly p += v·dt in pymunk, so its position
-        # is tracked here instead of read back.
-        for _ in range(_SUBSTEPS):
-            vx += (_KP * (tx - px) + _KV * (0.0 - vx)) * _SIM_DT
-            vy += (_KP * (ty - py) + _KV * (0.0 - vy)) * _SIM_DT
-            agent.velocity = (vx, vy)
-            space.step(_SIM_DT)
-            px += vx * _SIM_DT
-            py += vy * _SIM_DT
+        # is tracked here instead of read back. The substeps call chipmunk directly: the same
+        # C calls as Body.velocity and Space.step, without their Python bookkeeping (over a
+        # third of a step's cost), which has nothing to do here: no body was added since the
+        # last step, and the contact callback adds, removes and schedules nothing.
+        if space._bodies_to_check or space._add_later or space._remove_later \
+                or space._post_step_callbacks:  # never, unless someone edited the space
+            space.step(0.0)
+        body, cspace = self._agent._body, space._space
+        set_velocity, step = _chipmunk.cpBodySetVelocity, _chipmunk.cpSpaceStep
+        space._locked = True  # as Space.step: changes from callbacks would wait
+        try:
+            for _ in range(_SUBSTEPS):
+                vx += (_KP * (tx - px) + _KV * (0.0 - vx)) * _SIM_DT
+                vy += (_KP * (ty - py) + _KV * (0.0 - vy)) * _SIM_DT
+                set_velocity(body, (vx, vy))
+                step(cspace, _SIM_DT)
+                px += vx * _SIM_DT
+                py += vy * _SIM_DT
+        finally:
+            space._locked = False
         self._vx, self._vy, self._px, self._py = vx, vy, px, py
         self._n_contacts = -(-self._contacts // _SUBSTEPS)
         cov = coverage(*self._block_pose())
