@@ -29,7 +29,8 @@ def test_counts_shared_failures_and_the_independent_expectation(tmp_path, capsys
     b = _write(tmp_path / "b", [False, True, False, True])   # fails seeds 100, 102
     _script().main([str(a), str(b)])
     out = capsys.readouterr().out
-    assert "2 of 4 failed (mean length 300, mean max coverage 0.500)" in out
+    assert ("2 of 4 failed (mean length 300, mean max coverage 0.500; stalled 0, partial 2, "
+            "near miss 0)") in out
     assert "1 failures in common (1.0 expected if independent)" in out
     # a solves 102 where b fails, b solves 101 where a fails: one coin each way, p = 1.
     assert f"solved by {a} only: 1, by {b} only: 1 (exact McNemar p = 1)" in out
@@ -49,3 +50,24 @@ def test_refuses_evaluations_of_different_seeds(tmp_path):
     b = _write(tmp_path / "b", [False, True, True])
     with pytest.raises(SystemExit, match="different seeds"):
         _script().main([str(a), str(b)])
+
+
+def test_failures_are_classed_by_how_far_they_got():
+    script = _script()
+    coverage = {1: 0.0, 2: 0.099, 3: 0.1, 4: 0.79, 5: 0.8, 6: 0.96}
+    episodes = {s: {"max_coverage": c} for s, c in coverage.items()}
+    assert script.failure_classes(episodes, {1, 2, 3, 4, 5}) == {
+        "stalled": 2, "partial": 2, "near miss": 1}
+
+
+def test_pusht_start_angles_follow_the_first_state():
+    # Seed 300000's first state, from the env itself: its angle against the goal's (pi / 4).
+    import gymnasium as gym
+    import numpy as np
+
+    import tas_sb3  # noqa: F401
+
+    angle = gym.make("tas_sb3/PushT-v0", obs_type="state").reset(seed=300000)[0][4]
+    want = np.degrees(abs((angle - np.pi / 4 + np.pi) % (2 * np.pi) - np.pi))
+    got = _script().start_angle_errors([300000])[300000]
+    assert got == pytest.approx(want) and 0 <= got <= 180
