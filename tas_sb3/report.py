@@ -292,6 +292,7 @@ def render(snapshot: Path, out: Path, figures: Path, intro: str = "") -> str:
               "protocol": "PPO rollouts per update, PushT + {col} (the paper's §V protocol)",
               "discount": "PPO discount γ, PushT + {col} (ResiP's γ = 0.999, whose protocol the "
                           "paper follows)",
+              "inputs": "Selector inputs, PushT + {col} (not in the paper)",
               "residual": "Residual RL, {col} — paper Fig. 7",
               "mujoco": "MuJoCo {col} ({analogue}) — paper Tables III–IV"}
     def order(key: str) -> tuple[int, int, str]:

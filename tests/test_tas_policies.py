@@ -178,6 +178,7 @@ def test_rollout_tanh_is_torchs_tanh_and_training_uses_torchs_own():
     # A selector gives the same logits in a rollout (no autograd) as in its update.
     model = PPO("TASPolicy", make_venv(2), n_steps=8, batch_size=8, seed=0)
     assert any(isinstance(m, _Tanh) for m in model.policy.selector.modules())
+    assert not any(isinstance(m, _Tanh) for m in model.policy.value_net.modules())
     venv = model.get_env()
     obs, _ = model.policy.obs_to_tensor(venv.reset())
     with torch.no_grad():

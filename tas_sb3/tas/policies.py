@@ -299,9 +299,11 @@ class _MLP(nn.Sequential):
 
 class _Tanh(nn.Tanh):
     """``nn.Tanh`` that, without autograd (rollouts, ``predict``), computes ``2 σ(2x) − 1``:
-    the same function (within 2e-7), at about half the cost of torch's CPU ``tanh``, the
+    the same function (within 2e-7), at about a third of the cost of torch's CPU ``tanh``, the
     selector's dearest op at rollout time (``benchmarks/bench_tas.py`` part 1). With autograd
-    (PPO's update) it is torch's ``tanh``, whose backward is cheaper."""
+    (PPO's update) it is torch's ``tanh``, whose backward is cheaper. Only the selectors use it:
+    their outputs are logits, which pick one of the base's own candidates, so the last-bit
+    difference reaches an action only through a near-tie; a residual's output is an action."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if torch.is_grad_enabled() and x.requires_grad:
@@ -309,9 +311,11 @@ class _Tanh(nn.Tanh):
         return torch.sigmoid(x * 2.0).mul_(2.0).sub_(1.0)
 
 
-def _mlp(in_dim: int, hidden: Sequence[int], activation: type[nn.Module], out_dim: int
-         ) -> nn.Sequential:
-    if activation is nn.Tanh:
+def _mlp(in_dim: int, hidden: Sequence[int], activation: type[nn.Module], out_dim: int,
+         logits: bool = False) -> nn.Sequential:
+    """An MLP; ``logits``: its output only ranks candidates (a selector), so a Tanh may be
+    the faster :class:`_Tanh`."""
+    if logits and activation is nn.Tanh:
         activation = _Tanh
     layers: list[nn.Module] = []
     for width in hidden:
@@ -337,8 +341,10 @@ class CosineSelector(nn.Module):
         if not temperature > 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
         self.temperature = temperature
-        self.state_encoder = _mlp(layout.features_dim, hidden, activation, embed_dim)
-        self.action_encoder = _mlp(layout.candidate_dim, hidden, activation, embed_dim)
+        self.state_encoder = _mlp(layout.features_dim, hidden, activation, embed_dim,
+                                   logits=True)
+        self.action_encoder = _mlp(layout.candidate_dim, hidden, activation, embed_dim,
+                                   logits=True)
 
     def forward(self, features: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
         query = self.state_encoder(features).unsqueeze(1)
@@ -357,7 +363,8 @@ class ImplicitMLPSelector(nn.Module):
     def __init__(self, layout: _Layout, hidden: Sequence[int],
                  activation: type[nn.Module]) -> None:
         super().__init__()
-        self.scorer = _mlp(layout.features_dim + layout.candidate_dim, hidden, activation, 1)
+        self.scorer = _mlp(layout.features_dim + layout.candidate_dim, hidden, activation, 1,
+                           logits=True)
 
     def forward(self, features: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
         context = features.unsqueeze(1).expand(-1, candidates.shape[1], -1)
@@ -375,7 +382,7 @@ class ExplicitMLPSelector(nn.Module):
     def __init__(self, layout: _Layout, hidden: Sequence[int],
                  activation: type[nn.Module]) -> None:
         super().__init__()
-        self.net = _mlp(layout.features_dim, hidden, activation, layout.k)
+        self.net = _mlp(layout.features_dim, hidden, activation, layout.k, logits=True)
 
     def forward(self, features: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
         return self.net(features)
