@@ -134,8 +134,8 @@ class PushTEnv(gym.Env):
         # Plain float PD arithmetic, identical to the original's numpy/Vec2d mix in value but
         # ~10× cheaper. The kinematic agent moves exactly p += v·dt in pymunk, so its position
         # is tracked here instead of read back. The substeps call chipmunk directly: the same
-        # C calls as Body.velocity and Space.step, without their Python bookkeeping (over a
-        # third of a step's cost), which has nothing to do here: no body was added since the
+        # C calls as Body.velocity and Space.step, without their Python bookkeeping (about a
+        # quarter of a step's cost), which has nothing to do here: no body was added since the
         # last step, and the contact callback adds, removes and schedules nothing.
         if space._bodies_to_check or space._add_later or space._remove_later \
                 or space._post_step_callbacks:  # never, unless someone edited the space

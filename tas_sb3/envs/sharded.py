@@ -43,6 +43,11 @@ def _worker(remote: Any, parent_remote: Any, fns: CloudpickleWrapper) -> None:
         except (EOFError, KeyboardInterrupt):
             break
         try:
+            if cmd == "close":
+                if venv is not None:
+                    venv.close()
+                remote.send((True, None))
+                break
             if cmd == "init":
                 venv = DummyVecEnv(fns.var)
                 out: Any = (venv.observation_space, venv.action_space, venv.render_mode)
@@ -65,10 +70,6 @@ def _worker(remote: Any, parent_remote: Any, fns: CloudpickleWrapper) -> None:
                 out = venv.env_is_wrapped(*data)
             elif cmd == "get_images":
                 out = venv.get_images()
-            elif cmd == "close":
-                venv.close()
-                remote.send((True, None))
-                break
             else:
                 raise NotImplementedError(f"unknown command {cmd!r}")
         except Exception:  # sent back, and raised in the main process
