@@ -138,5 +138,10 @@ def test_trainer_on_sharded_envs_learns_exactly_what_it_learns_on_dummy_envs(tmp
     assert main(["train", *toy, "--name", "dummy", "--n-timesteps", "384", "--resume",
                  "--hyperparams", "vec_env:sharded", "n_workers:2"]) == 0
     assert json.loads((tmp_path / "dummy" / "config.json").read_text())["vec_env"] == "sharded"
+    # ... and back: the stored worker count goes with the sharded env.
+    assert main(["train", *toy, "--name", "dummy", "--n-timesteps", "512", "--resume",
+                 "--hyperparams", "vec_env:dummy"]) == 0
+    config = json.loads((tmp_path / "dummy" / "config.json").read_text())
+    assert config["vec_env"] == "dummy" and config["n_workers"] is None
     with pytest.raises(ValueError, match="n_workers applies"):
         main(["train", *toy, "--name", "bad", "--hyperparams", "n_workers:2"])

@@ -136,6 +136,8 @@ def run(args: argparse.Namespace) -> int:
         # Threads and processes change the speed of a run, not its recipe (a ShardedVecEnv
         # steps exactly as a DummyVecEnv), so a resumed run may pick its own.
         picked = {key: hyperparams[key] for key in speed if key in hyperparams}
+        if picked.get("vec_env", "sharded") != "sharded" and "n_workers" not in picked:
+            picked["n_workers"] = None  # the stored worker count went with the sharded env
         if picked:
             config = dataclasses.replace(config, **picked)
     else:
