@@ -10,7 +10,7 @@ from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.vec_env import DummyVecEnv
 from torch.distributions import Categorical, Normal
 
-import tas_sb3  # noqa: F401  (registers the policy names)
+import tas_sb3  # also registers the policy names
 from tas_sb3.chunking import MinMaxNormalizer, load_chunking_policy
 from tas_sb3.envs.toy import ChunkPositionEnv, StepStampChunkPolicy
 from tas_sb3.executors import OpenLoopExecutor
@@ -195,6 +195,20 @@ def test_train_runs_each_residual_mode_end_to_end(tmp_path, mode):
     if mode == "joint":
         switch = json.loads((tmp_path / mode / "residual_switch.json").read_text())
         assert 0 < switch["env_steps"] <= 1536 and int(model.policy.stage) == STAGE_JOINT
+        # Loaded by path, it runs through the evaluation runner (not through a TAS wrapper),
+        # and its model card says what it is and how to run it.
+        from tas_sb3.evaluation import evaluate
+        from tas_sb3.tas.agent import ship_selector
+
+        agent = tas_sb3.load_selector(tmp_path / mode)
+        result = evaluate(agent.executor(), agent.make_env, 4, n_envs=2, progress=False)
+        assert result.n_episodes == 4
+        with pytest.raises(ValueError, match=r"agent\.executor\(\)"):
+            agent.wrap(agent.make_env())
+        card = (ship_selector(tmp_path / mode, "toy-joint", root=tmp_path / "shipped")
+                / "README.md").read_text()
+        assert "| TAS + residual |" in card and "with a residual (scale 0.1; TAS + residual)" \
+            in card and "agent.executor()" in card and "agent.wrap" not in card
     else:
         assert type(model.policy).__name__ == "ResidualPolicy"
 

@@ -27,6 +27,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from tas_sb3.executors.tas import TASExecutor
 from tas_sb3.tas.train import (
+    METHOD_LABELS,
     TASTrainConfig,
     latest_checkpoint,
     load_base,
@@ -144,6 +145,9 @@ def ship_selector(run_folder: str | Path, name: str, base: str | None = None,
 def _model_card(name: str, config: TASTrainConfig, final: dict[str, Any],
                 run_folder: Path) -> str:
     staged = "sr1" in final["base"]  # a multi-stage task: SR is the whole, SR1 the first stage
+    method = final.get("method", "tas")
+    label = METHOD_LABELS.get(method, method)
+    residual = config.residual in ("tas-frozen", "joint")
 
     def row(label: str, s: dict[str, Any]) -> str:
         cov = s["mean_max_coverage"]
@@ -167,12 +171,16 @@ def _model_card(name: str, config: TASTrainConfig, final: dict[str, Any],
         "",
         f"A TAS selector (`{config.policy}`, PPO) over the frozen base `{config.base}` on "
         f"`{config.env}` (`obs_type={config.obs_type}`), k = {config.k}, "
-        f"λ = {config.coherence_coef}, τ = {config.temperature}.",
+        f"λ = {config.coherence_coef}, τ = {config.temperature}"
+        + (f", with a residual (scale {config.residual_scale}; {label})." if residual
+           else "."),
         "",
         "```python",
         "import tas_sb3",
         f'agent = tas_sb3.load_selector("{name}")',
-        "env = agent.wrap(agent.make_env())   # as in training",
+        *(["from tas_sb3.evaluation import evaluate",
+           "result = evaluate(agent.executor(), agent.make_env, n_episodes=100)"] if residual
+          else ["env = agent.wrap(agent.make_env())   # as in training"]),
         "```",
         "",
         f"## Evaluation ({final['n_episodes']} episodes, seeds {seeds}, argmax selection)",
@@ -180,7 +188,7 @@ def _model_card(name: str, config: TASTrainConfig, final: dict[str, Any],
         "| executor | SR | 95% Wilson CI |" + (" SR1 |" if staged else "") + " mean max coverage |",
         "|---|---|---|" + ("---|" if staged else "") + "---|",
         row(f"base, Vanilla-O ({config.k} actions per chunk)", final["base"]),
-        row("TAS", final[final.get("method", "tas")]),
+        row(label, final[method]),
         "",
         "## Training",
         "",
