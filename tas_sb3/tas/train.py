@@ -646,7 +646,8 @@ class TrainMonitor(BaseCallback):
         self.console = console
         self.run_dir = config.run_dir
         self.curve_path = self.run_dir / "learning_curve.csv"
-        self.progress = Progress(TextColumn("[bold]TAS"), BarColumn(), MofNCompleteColumn(),
+        label = METHOD_LABELS.get(config.method, config.method)  # e.g. "TAS + residual"
+        self.progress = Progress(TextColumn(f"[bold]{label}"), BarColumn(), MofNCompleteColumn(),
                                  TextColumn("{task.fields[stats]}"), TimeElapsedColumn(),
                                  console=console)
         self.task = None
