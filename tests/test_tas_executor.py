@@ -185,3 +185,21 @@ def test_shipped_noise_mlp_selector_replays_its_episodes_exactly():
     assert [e.trace for e in first] == [e.trace for e in again]
     assert [(e.success, e.length) for e in first] == [(e.success, e.length) for e in again]
     assert all(e.success or e.length == 300 for e in first)
+
+
+def test_shipped_residual_selector_loads_by_name_and_replays_its_episodes():
+    # TAS + residual over the noise MLP: deterministic base, argmax selection, the residual's
+    # mean; the same seeds replay the same episodes, and it acts through agent.executor().
+    agent = tas_sb3.load_selector("pusht-keypoints-mlp-noise-tas-residual")
+    assert agent.config.residual == "joint" and agent.k == 8
+    assert agent.config.init_selector == "pusht-keypoints-mlp-noise-tas"
+    assert type(agent.model.policy).__name__ == "TASResidualPolicy"
+
+    def play():
+        return evaluate(agent.executor(), agent.make_env, 2, n_envs=2, base_seed=300000,
+                        progress=False)
+
+    first, again = play(), play()
+    assert first.n_episodes == again.n_episodes == 2
+    assert [e.trace for e in first.episodes] == [e.trace for e in again.episodes]
+    assert all(e.success or e.length == 300 for e in first.episodes)

@@ -177,10 +177,10 @@ def _model_card(name: str, config: TASTrainConfig, final: dict[str, Any],
         "",
         "```python",
         "import tas_sb3",
+        *(["from tas_sb3.evaluation import evaluate"] if residual else []),
         f'agent = tas_sb3.load_selector("{name}")',
-        *(["from tas_sb3.evaluation import evaluate",
-           "result = evaluate(agent.executor(), agent.make_env, n_episodes=100)"] if residual
-          else ["env = agent.wrap(agent.make_env())   # as in training"]),
+        "result = evaluate(agent.executor(), agent.make_env, n_episodes=100)" if residual
+        else "env = agent.wrap(agent.make_env())   # as in training",
         "```",
         "",
         f"## Evaluation ({final['n_episodes']} episodes, seeds {seeds}, argmax selection)",
