@@ -146,7 +146,7 @@ def _model_card(name: str, config: TASTrainConfig, final: dict[str, Any],
                 run_folder: Path) -> str:
     staged = "sr1" in final["base"]  # a multi-stage task: SR is the whole, SR1 the first stage
     method = final.get("method", "tas")
-    label = METHOD_LABELS.get(method, method)
+    method_label = METHOD_LABELS.get(method, method)
     residual = config.residual in ("tas-frozen", "joint")
 
     def row(label: str, s: dict[str, Any]) -> str:
@@ -172,7 +172,7 @@ def _model_card(name: str, config: TASTrainConfig, final: dict[str, Any],
         f"A TAS selector (`{config.policy}`, PPO) over the frozen base `{config.base}` on "
         f"`{config.env}` (`obs_type={config.obs_type}`), k = {config.k}, "
         f"λ = {config.coherence_coef}, τ = {config.temperature}"
-        + (f", with a residual (scale {config.residual_scale}; {label})." if residual
+        + (f", with a residual (scale {config.residual_scale}; {method_label})." if residual
            else "."),
         "",
         "```python",
@@ -188,7 +188,7 @@ def _model_card(name: str, config: TASTrainConfig, final: dict[str, Any],
         "| executor | SR | 95% Wilson CI |" + (" SR1 |" if staged else "") + " mean max coverage |",
         "|---|---|---|" + ("---|" if staged else "") + "---|",
         row(f"base, Vanilla-O ({config.k} actions per chunk)", final["base"]),
-        row(label, final[method]),
+        row(method_label, final[method]),
         "",
         "## Training",
         "",
