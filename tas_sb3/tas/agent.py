@@ -148,6 +148,7 @@ def _model_card(name: str, config: TASTrainConfig, final: dict[str, Any],
     method = final.get("method", "tas")
     method_label = METHOD_LABELS.get(method, method)
     residual = config.residual in ("tas-frozen", "joint")
+    runner_only = config.method != "tas"  # what agent.wrap refuses: run it as an executor
 
     def row(label: str, s: dict[str, Any]) -> str:
         cov = s["mean_max_coverage"]
@@ -177,9 +178,9 @@ def _model_card(name: str, config: TASTrainConfig, final: dict[str, Any],
         "",
         "```python",
         "import tas_sb3",
-        *(["from tas_sb3.evaluation import evaluate"] if residual else []),
+        *(["from tas_sb3.evaluation import evaluate"] if runner_only else []),
         f'agent = tas_sb3.load_selector("{name}")',
-        "result = evaluate(agent.executor(), agent.make_env, n_episodes=100)" if residual
+        "result = evaluate(agent.executor(), agent.make_env, n_episodes=100)" if runner_only
         else "env = agent.wrap(agent.make_env())   # as in training",
         "```",
         "",
