@@ -203,3 +203,17 @@ def test_shipped_residual_selector_loads_by_name_and_replays_its_episodes():
     assert first.n_episodes == again.n_episodes == 2
     assert [e.trace for e in first.episodes] == [e.trace for e in again.episodes]
     assert all(e.success or e.length == 300 for e in first.episodes)
+
+
+def test_shipped_diffusion_residual_selector_loads_by_name_and_plays():
+    # TAS + residual over the diffusion base: the base samples, so episodes are not replayed
+    # exactly; it acts through agent.executor() and its episodes run to their end.
+    agent = tas_sb3.load_selector("pusht-keypoints-diffusion-tas-residual")
+    assert agent.config.residual == "joint" and agent.k == 8
+    assert agent.config.init_selector == "pusht-keypoints-diffusion-tas"
+    assert agent.base.metadata["name"] == "pusht-keypoints-diffusion" and agent.base.is_stochastic
+    assert type(agent.model.policy).__name__ == "TASResidualPolicy"
+    result = evaluate(agent.executor(), agent.make_env, 2, n_envs=2, base_seed=300000,
+                      progress=False)
+    assert result.n_episodes == 2
+    assert all(e.success or e.length == 300 for e in result.episodes)
