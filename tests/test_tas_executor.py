@@ -187,13 +187,19 @@ def test_shipped_noise_mlp_selector_replays_its_episodes_exactly():
     assert all(e.success or e.length == 300 for e in first)
 
 
+def _shipped_joint_residual(selector: str):
+    """The shipped ``<selector>-residual``: a residual trained jointly from ``selector``."""
+    agent = tas_sb3.load_selector(f"{selector}-residual")
+    assert agent.config.residual == "joint" and agent.k == 8
+    assert agent.config.init_selector == selector
+    assert type(agent.model.policy).__name__ == "TASResidualPolicy"
+    return agent
+
+
 def test_shipped_residual_selector_loads_by_name_and_replays_its_episodes():
     # TAS + residual over the noise MLP: deterministic base, argmax selection, the residual's
     # mean; the same seeds replay the same episodes, and it acts through agent.executor().
-    agent = tas_sb3.load_selector("pusht-keypoints-mlp-noise-tas-residual")
-    assert agent.config.residual == "joint" and agent.k == 8
-    assert agent.config.init_selector == "pusht-keypoints-mlp-noise-tas"
-    assert type(agent.model.policy).__name__ == "TASResidualPolicy"
+    agent = _shipped_joint_residual("pusht-keypoints-mlp-noise-tas")
 
     def play():
         return evaluate(agent.executor(), agent.make_env, 2, n_envs=2, base_seed=300000,
@@ -208,11 +214,8 @@ def test_shipped_residual_selector_loads_by_name_and_replays_its_episodes():
 def test_shipped_diffusion_residual_selector_loads_by_name_and_plays():
     # TAS + residual over the diffusion base: the base samples, so episodes are not replayed
     # exactly; it acts through agent.executor() and its episodes run to their end.
-    agent = tas_sb3.load_selector("pusht-keypoints-diffusion-tas-residual")
-    assert agent.config.residual == "joint" and agent.k == 8
-    assert agent.config.init_selector == "pusht-keypoints-diffusion-tas"
+    agent = _shipped_joint_residual("pusht-keypoints-diffusion-tas")
     assert agent.base.metadata["name"] == "pusht-keypoints-diffusion" and agent.base.is_stochastic
-    assert type(agent.model.policy).__name__ == "TASResidualPolicy"
     result = evaluate(agent.executor(), agent.make_env, 2, n_envs=2, base_seed=300000,
                       progress=False)
     assert result.n_episodes == 2
