@@ -14,10 +14,11 @@ CPU seconds of this process (the machine is shared; wall time would count other 
    and on the toy env (whose step costs nothing, leaving the TAS machinery alone), and with a
    diffusion base (reported: on a CPU its denoiser is compute-bound).
 3. PPO ``learn()`` env steps/s at 64 envs with the trainer's PPO settings, and with SB3's
-   defaults for reference (goal ≥ 6,000); then in wall-clock time, with the envs in this
-   process (``DummyVecEnv``), in child processes (``SubprocVecEnv``, one per env) and in one
-   worker process per CPU, each stepping a block of envs (``ShardedVecEnv``; also with as many
-   torch threads for the PPO update, when the workers wait).
+   defaults for reference, all on one thread (goal ≥ 6,000); then in wall-clock time, with the
+   envs in this process (``DummyVecEnv``) on one thread and with the gradient steps on the
+   trainer's default ``update_threads`` (the envs wait meanwhile), in child processes
+   (``SubprocVecEnv``, one per env), and in one worker process per CPU, each stepping a block
+   of envs (``ShardedVecEnv``, the update on those threads too).
 4. Peak resident memory of a fresh process training TAS on 256 PushT envs (goal ≤ 4 GB).
 5. Image PushT with an image MLP base (untrained: the cost does not depend on the weights):
    a TAS step that gets chunks and selector features in one pass
@@ -49,7 +50,13 @@ import tas_sb3
 from tas_sb3 import ShardedVecEnv, TASVecEnvWrapper, TASWrapper
 from tas_sb3.envs.toy import ChunkPositionEnv
 from tas_sb3.executors import ClosedLoopExecutor
-from tas_sb3.tas.train import TASTrainConfig, load_base, selector_policy_kwargs
+from tas_sb3.tas.train import (
+    PhaseThreads,
+    TASTrainConfig,
+    default_update_threads,
+    load_base,
+    selector_policy_kwargs,
+)
 
 _MEMORY_CHILD = """
 import resource, sys
@@ -118,11 +125,14 @@ def selector_step(venv: VecEnv, model: PPO | None, execute: bool = True) -> Call
 
 
 def ppo_steps_per_second(venv: VecEnv, base, config: TASTrainConfig, ppo: dict,
-                         timesteps: int, clock: Callable[[], float] = time.process_time) -> float:
+                         timesteps: int, clock: Callable[[], float] = time.process_time,
+                         update_threads: int = 1) -> float:
+    """PPO ``learn()`` env steps/s; rollouts on one torch thread, the gradient steps on
+    ``update_threads`` (as the trainer switches them: ``PhaseThreads``)."""
     model = PPO(config.policy, venv, policy_kwargs=selector_policy_kwargs(config, base),
                 device="cpu", seed=0, **ppo)
     start = clock()
-    model.learn(timesteps)
+    model.learn(timesteps, callback=PhaseThreads(1, update_threads))
     return model.num_timesteps / (clock() - start)
 
 
@@ -277,26 +287,23 @@ def main() -> None:
         print(f"3. PPO learn(), {n} envs: trainer settings {ours:,.0f} env steps/s (n_steps "
               f"{config.ppo_kwargs['n_steps']}, batch {config.ppo_kwargs['batch_size']}, "
               f"{config.ppo_kwargs['n_epochs']} epochs; goal >= 6,000), SB3 defaults {sb3:,.0f}")
-        # Wall clock, since the other VecEnvs step their envs in child processes.
-        workers = os.cpu_count() or 1
+        # Wall clock, since the other VecEnvs step their envs in child processes and the
+        # update may run on several threads.
+        workers, threads = os.cpu_count() or 1, default_update_threads()
         subproc_venv = TASVecEnvWrapper(SubprocVecEnv([pusht] * n), base, k=config.k)
         sharded_venv = TASVecEnvWrapper(ShardedVecEnv([pusht] * n, workers), base, k=config.k)
-        dummy, subproc, sharded = (
+        dummy, dummy_threads, subproc, sharded_threads = (
             ppo_steps_per_second(venv, base, config, config.ppo_kwargs, args.ppo_timesteps,
-                                 clock=time.perf_counter)
-            for venv in (ppo_venv, subproc_venv, sharded_venv))
-        # The workers wait while PPO updates, so the update may take every core.
-        torch.set_num_threads(workers)
-        sharded_threads = ppo_steps_per_second(sharded_venv, base, config, config.ppo_kwargs,
-                                               args.ppo_timesteps, clock=time.perf_counter)
-        torch.set_num_threads(1)
+                                 clock=time.perf_counter, update_threads=update)
+            for venv, update in ((ppo_venv, 1), (ppo_venv, threads), (subproc_venv, 1),
+                                 (sharded_venv, threads)))
         subproc_venv.close()
         sharded_venv.close()
-        print(f"   wall clock, trainer settings: DummyVecEnv {dummy:,.0f}, "
-              f"SubprocVecEnv (one process per env) {subproc:,.0f}, ShardedVecEnv ({workers} "
-              f"workers) {sharded:,.0f} -> {sharded / dummy:.2f}x DummyVecEnv, and with "
-              f"{workers} torch threads {sharded_threads:,.0f} env steps/s "
-              f"-> {sharded_threads / dummy:.2f}x (goal >= 6,000)")
+        print(f"   wall clock: DummyVecEnv {dummy:,.0f}; with the update on {threads} torch "
+              f"threads (the trainer's default) {dummy_threads:,.0f} -> "
+              f"{dummy_threads / dummy:.2f}x (goal >= 6,000); SubprocVecEnv (one process per "
+              f"env) {subproc:,.0f}; ShardedVecEnv ({workers} workers) with the update on "
+              f"{threads} threads {sharded_threads:,.0f} -> {sharded_threads / dummy:.2f}x")
     if 4 in args.parts:
         with tempfile.TemporaryDirectory() as folder:
             out = subprocess.run([sys.executable, "-c", _MEMORY_CHILD, args.base, folder],

@@ -10,6 +10,7 @@ from sb3_contrib import MaskablePPO
 from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import DummyVecEnv
+from torch.nn import functional as F
 
 import tas_sb3  # noqa: F401  (policy aliases)
 from tas_sb3 import (
@@ -165,7 +166,7 @@ def test_candidate_frame_leaves_a_dimension_without_reference_as_it_is():
     np.testing.assert_allclose(inputs(obs)[0].numpy(), [9, 7.5, 1, 1, 1])
 
 
-def test_rollout_tanh_is_torchs_tanh_and_training_uses_torchs_own():
+def test_selector_tanh_is_torchs_tanh_with_and_without_autograd():
     from tas_sb3.tas.policies import _Tanh
 
     x = torch.linspace(-30, 30, 100_001)
@@ -173,8 +174,10 @@ def test_rollout_tanh_is_torchs_tanh_and_training_uses_torchs_own():
         torch.testing.assert_close(_Tanh()(x), torch.tanh(x), rtol=0, atol=2e-7)
     x = x.requires_grad_()
     y = _Tanh()(x)
-    assert y.grad_fn.name() == "TanhBackward0"
-    torch.testing.assert_close(y, torch.tanh(x), rtol=0, atol=0)
+    torch.testing.assert_close(y, torch.tanh(x), rtol=0, atol=2e-7)
+    (grad,) = torch.autograd.grad(y, x, torch.linspace(-1, 1, 100_001))
+    (expected,) = torch.autograd.grad(torch.tanh(x), x, torch.linspace(-1, 1, 100_001))
+    torch.testing.assert_close(grad, expected, rtol=0, atol=1e-6)
     # A selector gives the same logits in a rollout (no autograd) as in its update.
     model = PPO("TASPolicy", make_venv(2), n_steps=8, batch_size=8, seed=0)
     assert any(isinstance(m, _Tanh) for m in model.policy.selector.modules())
@@ -184,6 +187,23 @@ def test_rollout_tanh_is_torchs_tanh_and_training_uses_torchs_own():
     with torch.no_grad():
         rollout = model.policy.selector_logits(obs)
     torch.testing.assert_close(model.policy.selector_logits(obs), rollout, rtol=0, atol=1e-5)
+
+
+def test_training_cosine_is_torchs_cosine_similarity():
+    from tas_sb3.tas.policies import _cosine
+
+    generator = torch.Generator().manual_seed(0)
+    keys = torch.randn(32, 8, 16, generator=generator) * torch.logspace(-3, 3, 8)[:, None]
+    keys[0, 0] = 0.0  # a zero key: cosine 0 and a finite gradient, as torch's
+    query = torch.randn(32, 16, generator=generator)
+    keys.requires_grad_(), query.requires_grad_()
+    ours, theirs = _cosine(keys, query), F.cosine_similarity(keys, query[:, None], dim=-1)
+    torch.testing.assert_close(ours, theirs, rtol=0, atol=3e-7)
+    weights = torch.randn(32, 8, generator=generator)
+    for a, b in zip(torch.autograd.grad((ours * weights).sum(), (keys, query)),
+                    torch.autograd.grad((theirs * weights).sum(), (keys, query)), strict=True):
+        assert torch.isfinite(a).all()
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
 
 
 def test_candidate_frame_repeats_the_obs_bounds_over_an_obs_history():

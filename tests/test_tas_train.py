@@ -10,14 +10,17 @@ import pytest
 import torch
 from rich.console import Console
 from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from tas_sb3 import load_selector
 from tas_sb3.cli import main
 from tas_sb3.tas.train import (
+    PhaseThreads,
     PotentialShaping,
     SyncEpisodePPO,
     TASTrainConfig,
+    default_update_threads,
     latest_checkpoint,
     load_base,
     make_train_env,
@@ -74,11 +77,13 @@ def test_train_run_folder_resume_and_evaluation(tmp_path, capsys):
     threads = torch.get_num_threads()
     try:
         assert main(["train", "--log-folder", str(tmp_path), "--name", "toy", "--n-timesteps",
-                     "768", "--resume", "--hyperparams", "torch_threads:2"]) == 0
+                     "768", "--resume", "--hyperparams", "torch_threads:2",
+                     "update_threads:1"]) == 0
     finally:
         torch.set_num_threads(threads)  # train() sets the process's thread count
     resumed = json.loads((run / "config.json").read_text())
-    assert resumed["torch_threads"] == 2 and resumed["hyperparams"] == config["hyperparams"]
+    assert resumed["torch_threads"] == 2 and resumed["update_threads"] == 1
+    assert resumed["hyperparams"] == config["hyperparams"]
     curve = read_curve(run / "learning_curve.csv")
     assert [int(r["env_steps"]) for r in curve] == list(range(128, 769, 128))
     assert [int(r["updates"]) for r in curve] == list(range(1, 7))
@@ -283,3 +288,38 @@ def test_mujoco_presets_pick_the_tasks_base_and_an_end_effector_frame():
     assert config.frame_scale == (0.02, 0.02, 0.02, 1.0) and not config.sparse_reward
     assert TASTrainConfig.for_env("tas_sb3/PegAndCapNoisy-v0", None,
                                   base="mine").base == "mine"
+
+
+def test_gradient_steps_run_on_update_threads_and_rollouts_on_torch_threads(tmp_path):
+    seen: dict[str, set[int]] = {"rollout": set(), "update": set()}
+
+    class Spy(BaseCallback):
+        def _on_step(self) -> bool:
+            seen["rollout"].add(torch.get_num_threads())
+            return True
+
+    config = toy_config(tmp_path, hyperparams={"n_steps": 8, "batch_size": 32, "n_epochs": 1})
+    base = load_base(config.base)
+    model = PPO("TASPolicy", make_train_env(config, base), n_steps=8, batch_size=32,
+                n_epochs=1, policy_kwargs=selector_policy_kwargs(config, base))
+    ppo_train = model.train
+
+    def spied_train() -> None:
+        seen["update"].add(torch.get_num_threads())
+        ppo_train()
+
+    model.train = spied_train
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        model.learn(96, callback=[PhaseThreads(1, 2), Spy()])
+        assert seen == {"rollout": {1}, "update": {2}}
+        assert torch.get_num_threads() == 1  # and back once training ends
+    finally:
+        torch.set_num_threads(threads)
+    assert 1 <= default_update_threads() <= 4
+    assert TASTrainConfig.for_env().update_threads == 0  # 0: default_update_threads()
+    with pytest.raises(ValueError, match="update_threads"):
+        toy_config(tmp_path, update_threads=-1)
+    with pytest.raises(ValueError, match="torch_threads"):
+        toy_config(tmp_path, torch_threads=0)

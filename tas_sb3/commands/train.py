@@ -70,8 +70,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="PPO keyword overrides, or TASTrainConfig fields (JSON values)")
     p.add_argument("--resume", action="store_true",
                    help="continue --name from its latest checkpoint; only --n-timesteps and "
-                        "--hyperparams torch_threads, vec_env and n_workers may differ from "
-                        "the run's config")
+                        "--hyperparams torch_threads, update_threads, vec_env and n_workers "
+                        "may differ from the run's config")
     p.set_defaults(func=run)
 
 
@@ -119,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
             raise SystemExit("--resume needs --name (the run folder under --log-folder)")
         config = TASTrainConfig.load(Path(args.log_folder) / args.name)
         stored = config.to_dict()
-        speed = ("torch_threads", "vec_env", "n_workers")
+        speed = ("torch_threads", "update_threads", "vec_env", "n_workers")
         free = {"n_timesteps", "log_folder", "name", "hyperparams", *speed}
         changed = [key for key, value in overrides.items()  # JSON: tuples compare as lists
                    if key not in free and json.loads(json.dumps(value)) != stored.get(key)]

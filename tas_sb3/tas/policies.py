@@ -297,17 +297,33 @@ class _MLP(nn.Sequential):
         return x
 
 
+class _TanhFunction(torch.autograd.Function):
+    """``tanh`` computed as ``2 σ(2x) − 1`` with torch's ``tanh`` backward, ``g (1 − y²)``."""
+
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor) -> torch.Tensor:
+        y = torch.sigmoid(x * 2.0).mul_(2.0).sub_(1.0)
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:
+        (y,) = ctx.saved_tensors
+        return torch.ops.aten.tanh_backward(grad, y)
+
+
 class _Tanh(nn.Tanh):
-    """``nn.Tanh`` that, without autograd (rollouts, ``predict``), computes ``2 σ(2x) − 1``:
-    the same function (within 2e-7), at about a third of the cost of torch's CPU ``tanh``, the
-    selector's dearest op at rollout time (``benchmarks/bench_tas.py`` part 1). With autograd
-    (PPO's update) it is torch's ``tanh``, whose backward is cheaper. Only the selectors use it:
-    their outputs are logits, which pick one of the base's own candidates, so the last-bit
-    difference reaches an action only through a near-tie; a residual's output is an action."""
+    """``nn.Tanh`` computed as ``2 σ(2x) − 1``: the same function (within 2e-7), at about a
+    third of the cost of torch's CPU ``tanh`` (which is not vectorized as its sigmoid is), the
+    selector's dearest op at rollout time (``benchmarks/bench_tas.py`` part 1) and a sixth of
+    PPO's update. With autograd its backward is torch's own ``tanh`` backward. Only the
+    selectors use it: their outputs are logits, which pick one of the base's own candidates, so
+    the last-bit difference reaches an action only through a near-tie; a residual's output is
+    an action."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if torch.is_grad_enabled() and x.requires_grad:
-            return torch.tanh(x)
+            return _TanhFunction.apply(x)
         return torch.sigmoid(x * 2.0).mul_(2.0).sub_(1.0)
 
 
@@ -347,9 +363,24 @@ class CosineSelector(nn.Module):
                                    logits=True)
 
     def forward(self, features: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
-        query = self.state_encoder(features).unsqueeze(1)
+        query = self.state_encoder(features)
         keys = self.action_encoder(candidates)
-        return F.cosine_similarity(keys, query, dim=-1) / self.temperature
+        if torch.is_grad_enabled() and keys.requires_grad:
+            return _cosine(keys, query) / self.temperature
+        return F.cosine_similarity(keys, query.unsqueeze(1), dim=-1) / self.temperature
+
+
+def _cosine(keys: torch.Tensor, query: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+    """``F.cosine_similarity(keys, query[:, None], dim=-1)`` (within 2e-7, each norm clamped at
+    ``eps`` as there) for keys ``[B, k, d]`` and a query ``[B, d]``, as ``(k_i · q̂) / ‖k_i‖``.
+    Torch's version expands the query to the keys' shape first, and its backward then costs
+    several elementwise passes over ``[B, k, d]``: twice the time of this one in PPO's update,
+    where it was a quarter of all. Without autograd (rollouts, evaluation) the selectors use
+    torch's, which is cheaper at rollout batch sizes and leaves the shipped selectors' choices
+    as they were recorded."""
+    q = query / torch.linalg.vector_norm(query, dim=-1, keepdim=True).clamp_min(eps)
+    norms = torch.linalg.vector_norm(keys, dim=-1).clamp_min(eps)
+    return (keys * q.unsqueeze(1)).sum(-1) / norms
 
 
 class ImplicitMLPSelector(nn.Module):

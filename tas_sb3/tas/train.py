@@ -26,6 +26,7 @@ import dataclasses
 import importlib
 import json
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -222,7 +223,12 @@ class TASTrainConfig:
     checkpoint_freq: int = 250_000
     """Env steps between checkpoints."""
     torch_threads: int = 1
-    """torch CPU threads (the env is single-threaded; more threads mostly contend)."""
+    """torch CPU threads while collecting rollouts and evaluating (the env is single-threaded,
+    and the base's and selector's small batched ops gain little from more)."""
+    update_threads: int = 0
+    """torch CPU threads for PPO's gradient steps, whose minibatches are large enough to share
+    out (the envs wait meanwhile); 0: the process's CPUs, at most 4. Set 1 when other jobs
+    share the cores: threads that wait on a busy core slow the update down."""
     log_folder: str = "runs/tas"
     """Parent folder of run folders."""
     name: str | None = None
@@ -252,6 +258,9 @@ class TASTrainConfig:
             raise ValueError(f"vec_env must be one of {sorted(VEC_ENVS)}, got {self.vec_env!r}")
         if self.n_workers is not None and self.vec_env != "sharded":
             raise ValueError(f"n_workers applies to vec_env='sharded', not {self.vec_env!r}")
+        if self.torch_threads < 1 or self.update_threads < 0:
+            raise ValueError(f"torch_threads must be >= 1 and update_threads >= 0 (0: the "
+                             f"CPUs), got {self.torch_threads} and {self.update_threads}")
         if self.n_envs < 1 or self.n_timesteps < 1:
             raise ValueError("n_envs and n_timesteps must be >= 1")
         if not 0.0 <= self.warm_start_smoothing < 1.0:
@@ -631,6 +640,38 @@ def warm_start(model: PPO, steps: int, smoothing: float, k: int, epochs: int = 2
 # --- progress, evaluation, checkpoints ------------------------------------------------------
 
 
+def default_update_threads() -> int:
+    """The CPUs this process may run on, at most 4 (past that, PPO's minibatches of a few
+    thousand rows gain little)."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cpus = os.cpu_count() or 1
+    return max(1, min(cpus, 4))
+
+
+class PhaseThreads(BaseCallback):
+    """torch's thread count per phase of PPO: ``rollout`` threads while collecting (and
+    evaluating), ``update`` threads for the gradient steps that follow each rollout, and
+    ``rollout`` again once training ends."""
+
+    def __init__(self, rollout: int, update: int) -> None:
+        super().__init__()
+        self.rollout, self.update = rollout, update
+
+    def _on_rollout_start(self) -> None:
+        torch.set_num_threads(self.rollout)
+
+    def _on_rollout_end(self) -> None:
+        torch.set_num_threads(self.update)
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        torch.set_num_threads(self.rollout)
+
+
 class TrainMonitor(BaseCallback):
     """Rich progress, learning-curve rows, periodic evaluation and checkpoints.
 
@@ -870,8 +911,9 @@ def train(config: TASTrainConfig, resume: bool = False, command: str | None = No
         result.save(run_dir / "eval" / f"step_{steps}")
         return result
 
-    callbacks: list[BaseCallback] = [TrainMonitor(config, evaluate_selector, config.n_timesteps,
-                                                  console)]
+    callbacks: list[BaseCallback] = [
+        TrainMonitor(config, evaluate_selector, config.n_timesteps, console),
+        PhaseThreads(config.torch_threads, config.update_threads or default_update_threads())]
     schedule = None
     if config.residual in ("tas-frozen", "joint"):
         stage = STAGE_FROZEN if config.residual == "tas-frozen" else STAGE_JOINT
