@@ -18,7 +18,8 @@ CPU seconds of this process (the machine is shared; wall time would count other 
    envs in this process (``DummyVecEnv``) on one thread and with the gradient steps on the
    trainer's default ``update_threads`` (the envs wait meanwhile), in child processes
    (``SubprocVecEnv``, one per env), and in one worker process per CPU, each stepping a block
-   of envs (``ShardedVecEnv``, the update on those threads too).
+   of envs (``ShardedVecEnv``, the update on those threads too); and with 10 epochs of batch
+   1024, the recipe of the longer PushT runs, whose update is five times longer.
 4. Peak resident memory of a fresh process training TAS on 256 PushT envs (goal ≤ 4 GB).
 5. Image PushT with an image MLP base (untrained: the cost does not depend on the weights):
    a TAS step that gets chunks and selector features in one pass
@@ -297,6 +298,12 @@ def main() -> None:
                                  clock=time.perf_counter, update_threads=update)
             for venv, update in ((ppo_venv, 1), (ppo_venv, threads), (subproc_venv, 1),
                                  (sharded_venv, threads)))
+        # The recipe of the longer PushT runs (docs/tas.md): five times the gradient steps.
+        recipe = {**config.ppo_kwargs, "n_epochs": 10, "batch_size": 1024}
+        recipe_one, recipe_threads = (
+            ppo_steps_per_second(ppo_venv, base, config, recipe, args.ppo_timesteps,
+                                 clock=time.perf_counter, update_threads=update)
+            for update in (1, threads))
         subproc_venv.close()
         sharded_venv.close()
         print(f"   wall clock: DummyVecEnv {dummy:,.0f}; with the update on {threads} torch "
@@ -304,6 +311,9 @@ def main() -> None:
               f"{dummy_threads / dummy:.2f}x (goal >= 6,000); SubprocVecEnv (one process per "
               f"env) {subproc:,.0f}; ShardedVecEnv ({workers} workers) with the update on "
               f"{threads} threads {sharded_threads:,.0f} -> {sharded_threads / dummy:.2f}x")
+        print(f"   wall clock, 10 epochs of batch 1024 (the longer PushT runs' recipe): "
+              f"{recipe_one:,.0f} on one thread, {recipe_threads:,.0f} with the update on "
+              f"{threads} -> {recipe_threads / recipe_one:.2f}x")
     if 4 in args.parts:
         with tempfile.TemporaryDirectory() as folder:
             out = subprocess.run([sys.executable, "-c", _MEMORY_CHILD, args.base, folder],

@@ -89,10 +89,17 @@ def test_train_run_folder_resume_and_evaluation(tmp_path, capsys):
     assert [int(r["updates"]) for r in curve] == list(range(1, 7))
     assert json.loads((run / "final_eval.json").read_text())["env_steps"] == 768
     assert PPO.load(run / "model.zip").num_timesteps == 768
-    assert len((run / "command.txt").read_text().splitlines()) == 2
+    first, resumed_line = (run / "command.txt").read_text().splitlines()
+    assert "--env tas_sb3/ChunkPositionToy-v0" in first and "--env" not in resumed_line
     with pytest.raises(SystemExit, match="cannot change k, n_epochs"):
         main(["train", "--log-folder", str(tmp_path), "--name", "toy", "--k", "4", "--resume",
               "--hyperparams", "n_epochs:7", "n_steps:32"])
+    with pytest.raises(SystemExit, match="cannot change env"):  # not silently PushT's run
+        main(["train", "--log-folder", str(tmp_path), "--name", "toy", "--resume",
+              "--env", "tas_sb3/PushT-v0"])
+    with pytest.raises(SystemExit, match="cannot change obs_type"):
+        main(["train", "--log-folder", str(tmp_path), "--name", "toy", "--resume",
+              "--obs-type", "keypoints"])
 
 
 def test_resume_after_an_interruption_continues_from_the_checkpoint(tmp_path):

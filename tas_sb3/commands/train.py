@@ -26,7 +26,7 @@ from tas_sb3.commands import command_line, parse_key_values
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("train", help="train a TAS selector with PPO",
                               description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--env", default="tas_sb3/PushT-v0", help="gymnasium env id")
+    p.add_argument("--env", default=None, help="gymnasium env id (default tas_sb3/PushT-v0)")
     p.add_argument("--obs-type", default=None,
                    help="env obs_type keyword ('none': the env takes none; default: keypoints "
                         "for tas_sb3/PushT-v0, none otherwise)")
@@ -80,8 +80,9 @@ def run(args: argparse.Namespace) -> int:
 
     from tas_sb3.tas.train import TASTrainConfig, train
 
+    env = args.env or "tas_sb3/PushT-v0"
     if args.obs_type is None:
-        obs_type = "keypoints" if args.env == "tas_sb3/PushT-v0" else None
+        obs_type = "keypoints" if env == "tas_sb3/PushT-v0" else None
     else:
         obs_type = None if args.obs_type.lower() == "none" else args.obs_type
     flags = {"base": args.base, "k": args.k, "coherence_coef": args.coherence_coef,
@@ -124,6 +125,10 @@ def run(args: argparse.Namespace) -> int:
         changed = [key for key, value in overrides.items()  # JSON: tuples compare as lists
                    if key not in free and json.loads(json.dumps(value)) != stored.get(key)]
         changed += [key for key, value in ppo.items() if value != config.hyperparams.get(key)]
+        given = {key: value for key, value, flag in (("env", args.env, args.env),
+                                                     ("obs_type", obs_type, args.obs_type))
+                 if flag is not None}  # only what was passed ("--obs-type none" included)
+        changed += [key for key, value in given.items() if value != stored.get(key)]
         if changed:
             raise SystemExit("--resume continues the run's own recipe; it cannot change "
                              f"{', '.join(sorted(changed))} (start a new --name instead)")
@@ -141,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
         if picked:
             config = dataclasses.replace(config, **picked)
     else:
-        config = TASTrainConfig.for_env(args.env, obs_type, **overrides)
+        config = TASTrainConfig.for_env(env, obs_type, **overrides)
     command = command_line("train", args)
     if branched_from is not None:
         # The commands above this line made the run it was copied from.
