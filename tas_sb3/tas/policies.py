@@ -315,7 +315,7 @@ class _TanhFunction(torch.autograd.Function):
 class _Tanh(nn.Tanh):
     """``nn.Tanh`` computed as ``2 σ(2x) − 1``: the same function (within 2e-7), at about a
     third of the cost of torch's CPU ``tanh`` (which is not vectorized as its sigmoid is), the
-    selector's dearest op at rollout time (``benchmarks/bench_tas.py`` part 1) and a sixth of
+    selector's dearest op at rollout time (``benchmarks/bench_tas.py`` part 1) and a seventh of
     PPO's update. With autograd its backward is torch's own ``tanh`` backward. Only the
     selectors use it: their outputs are logits, which pick one of the base's own candidates, so
     the last-bit difference reaches an action only through a near-tie; a residual's output is
@@ -373,9 +373,9 @@ class CosineSelector(nn.Module):
 def _cosine(keys: torch.Tensor, query: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     """``F.cosine_similarity(keys, query[:, None], dim=-1)`` (within 2e-7, each norm clamped at
     ``eps`` as there) for keys ``[B, k, d]`` and a query ``[B, d]``, as ``(k_i · q̂) / ‖k_i‖``.
-    Torch's version expands the query to the keys' shape first, and its backward then costs
-    several elementwise passes over ``[B, k, d]``: twice the time of this one in PPO's update,
-    where it was a quarter of all. Without autograd (rollouts, evaluation) the selectors use
+    Torch's version expands the query to the keys' shape first, and its forward and backward
+    then cost several more elementwise passes over ``[B, k, d]``: at PPO's minibatch of 2048
+    (``[2048, 8, 64]``) about twice the time of this one. Without autograd (rollouts, evaluation) the selectors use
     torch's, which is cheaper at rollout batch sizes and leaves the shipped selectors' choices
     as they were recorded."""
     q = query / torch.linalg.vector_norm(query, dim=-1, keepdim=True).clamp_min(eps)
