@@ -238,7 +238,8 @@ def test_shipped_bases_fit_their_tasks(name, task):
 
 @pytest.mark.parametrize(("name", "base", "env_id"), [
     ("peg-insertion-noisy-mlp-tas", "peg-insertion-mlp", "tas_sb3/PegInsertionNoisy-v0"),
-    ("peg-and-cap-noisy-mlp-tas", "peg-and-cap-noisy-mlp", "tas_sb3/PegAndCapNoisy-v0")])
+    ("peg-and-cap-noisy-mlp-tas", "peg-and-cap-noisy-mlp", "tas_sb3/PegAndCapNoisy-v0"),
+    ("two-pegs-noisy-mlp-tas", "two-pegs-noisy-mlp", "tas_sb3/TwoPegsNoisy-v0")])
 def test_shipped_noisy_selectors_load_and_play(name, base, env_id):
     from tas_sb3.evaluation import evaluate
     from tas_sb3.tas.agent import load_selector
