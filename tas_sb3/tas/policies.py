@@ -297,12 +297,17 @@ class _MLP(nn.Sequential):
         return x
 
 
+def _sigmoid_tanh(x: torch.Tensor) -> torch.Tensor:
+    """``tanh(x)`` as ``2 σ(2x) − 1`` (within 2e-7; see :class:`_Tanh`)."""
+    return torch.sigmoid(x * 2.0).mul_(2.0).sub_(1.0)
+
+
 class _TanhFunction(torch.autograd.Function):
-    """``tanh`` computed as ``2 σ(2x) − 1`` with torch's ``tanh`` backward, ``g (1 − y²)``."""
+    """:func:`_sigmoid_tanh` with torch's ``tanh`` backward, ``g (1 − y²)``."""
 
     @staticmethod
     def forward(ctx: Any, x: torch.Tensor) -> torch.Tensor:
-        y = torch.sigmoid(x * 2.0).mul_(2.0).sub_(1.0)
+        y = _sigmoid_tanh(x)
         ctx.save_for_backward(y)
         return y
 
@@ -324,7 +329,7 @@ class _Tanh(nn.Tanh):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if torch.is_grad_enabled() and x.requires_grad:
             return _TanhFunction.apply(x)
-        return torch.sigmoid(x * 2.0).mul_(2.0).sub_(1.0)
+        return _sigmoid_tanh(x)
 
 
 def _mlp(in_dim: int, hidden: Sequence[int], activation: type[nn.Module], out_dim: int,
@@ -375,9 +380,9 @@ def _cosine(keys: torch.Tensor, query: torch.Tensor, eps: float = 1e-8) -> torch
     ``eps`` as there) for keys ``[B, k, d]`` and a query ``[B, d]``, as ``(k_i · q̂) / ‖k_i‖``.
     Torch's version expands the query to the keys' shape first, and its forward and backward
     then cost several more elementwise passes over ``[B, k, d]``: at PPO's minibatch of 2048
-    (``[2048, 8, 64]``) about twice the time of this one. Without autograd (rollouts, evaluation) the selectors use
-    torch's, which is cheaper at rollout batch sizes and leaves the shipped selectors' choices
-    as they were recorded."""
+    (``[2048, 8, 64]``) about twice the time of this one. Without autograd (rollouts,
+    evaluation) the selectors use torch's, which is cheaper at rollout batch sizes and leaves
+    the shipped selectors' choices as they were recorded."""
     q = query / torch.linalg.vector_norm(query, dim=-1, keepdim=True).clamp_min(eps)
     norms = torch.linalg.vector_norm(keys, dim=-1).clamp_min(eps)
     return (keys * q.unsqueeze(1)).sum(-1) / norms
