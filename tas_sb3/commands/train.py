@@ -80,9 +80,9 @@ def run(args: argparse.Namespace) -> int:
 
     from tas_sb3.tas.train import TASTrainConfig, train
 
-    env = args.env or "tas_sb3/PushT-v0"
+    env = args.env or TASTrainConfig.env  # the config's default env, PushT
     if args.obs_type is None:
-        obs_type = "keypoints" if env == "tas_sb3/PushT-v0" else None
+        obs_type = "keypoints" if env == TASTrainConfig.env else None
     else:
         obs_type = None if args.obs_type.lower() == "none" else args.obs_type
     flags = {"base": args.base, "k": args.k, "coherence_coef": args.coherence_coef,

@@ -376,7 +376,7 @@ class CosineSelector(nn.Module):
 
 
 def _cosine(keys: torch.Tensor, query: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
-    """``F.cosine_similarity(keys, query[:, None], dim=-1)`` (within 2e-7, each norm clamped at
+    """``F.cosine_similarity(keys, query[:, None], dim=-1)`` (within 3e-7, each norm clamped at
     ``eps`` as there) for keys ``[B, k, d]`` and a query ``[B, d]``, as ``(k_i · q̂) / ‖k_i‖``.
     Torch's version expands the query to the keys' shape first, and its forward and backward
     then cost several more elementwise passes over ``[B, k, d]``: at PPO's minibatch of 2048
