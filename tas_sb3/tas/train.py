@@ -199,8 +199,9 @@ class TASTrainConfig:
     per env: pays off only for envs slower than ~250 µs/step)."""
     n_workers: int | None = None
     """``sharded``: worker processes (None: the CPU count)."""
-    n_timesteps: int = 500_000
-    """Env steps to train for, warm start included."""
+    n_timesteps: int = 2_000_000
+    """Env steps to train for, warm start included. The default shows TAS's gain over the
+    shipped PushT MLP in minutes (README); the shipped selectors took 1.5–28M."""
     seed: int = 0
     """Seed of torch, numpy, the envs and PPO."""
     hyperparams: dict[str, Any] = field(default_factory=dict)
