@@ -218,7 +218,8 @@ def test_rgb_array_frames_show_the_scene():
 
 SHIPPED_BASES = [(f"{task}-mlp", task) for task in TASKS] + [
     ("peg-and-cap-noisy-mlp", "peg-and-cap-noisy"), ("two-pegs-noisy-mlp", "two-pegs-noisy")] + [
-    (f"{task}-diffusion", task) for task in TASKS]
+    (f"{task}-diffusion", task) for task in TASKS] + [
+    ("peg-insertion-noisy-diffusion", "peg-insertion-noisy")]
 
 
 @pytest.mark.parametrize(("name", "task"), SHIPPED_BASES)
@@ -239,7 +240,9 @@ def test_shipped_bases_fit_their_tasks(name, task):
 @pytest.mark.parametrize(("name", "base", "env_id"), [
     ("peg-insertion-noisy-mlp-tas", "peg-insertion-mlp", "tas_sb3/PegInsertionNoisy-v0"),
     ("peg-and-cap-noisy-mlp-tas", "peg-and-cap-noisy-mlp", "tas_sb3/PegAndCapNoisy-v0"),
-    ("two-pegs-noisy-mlp-tas", "two-pegs-noisy-mlp", "tas_sb3/TwoPegsNoisy-v0")])
+    ("two-pegs-noisy-mlp-tas", "two-pegs-noisy-mlp", "tas_sb3/TwoPegsNoisy-v0"),
+    ("peg-insertion-noisy-diffusion-tas", "peg-insertion-noisy-diffusion",
+     "tas_sb3/PegInsertionNoisy-v0")])
 def test_shipped_noisy_selectors_load_and_play(name, base, env_id):
     from tas_sb3.evaluation import evaluate
     from tas_sb3.tas.agent import load_selector
