@@ -201,7 +201,7 @@ class TASTrainConfig:
     """``sharded``: worker processes (None: the CPU count)."""
     n_timesteps: int = 2_000_000
     """Env steps to train for, warm start included. The default shows TAS's gain over the
-    shipped PushT MLP in minutes (README); the shipped selectors took 1M to 34M."""
+    shipped PushT MLP in minutes (README); the shipped selectors took 0.25M to 34M."""
     seed: int = 0
     """Seed of torch, numpy, the envs and PPO."""
     hyperparams: dict[str, Any] = field(default_factory=dict)
