@@ -289,6 +289,7 @@ def render(snapshot: Path, out: Path, figures: Path, intro: str = "") -> str:
               "sync": "Synchronous candidates vs TAS, PushT + {col} — paper Fig. 5",
               "codes": "Sampled or most likely codes, PushT + {col} (not in the paper)",
               "k": "Number of candidates k, PushT + {col} (not in the paper's tables)",
+              "ema": "Window of ACT's temporal ensemble (EMA), PushT + {col} (not in the paper)",
               "protocol": "PPO rollouts per update, PushT + {col} (the paper's §V protocol)",
               "discount": "PPO discount γ, PushT + {col} (ResiP's γ = 0.999, whose protocol the "
                           "paper follows)",

@@ -97,6 +97,38 @@ def test_ema_with_sparser_predictions_averages_only_the_predicted_chunks():
     np.testing.assert_allclose(gaps[0, [0, 2, 4]], raw / raw.sum())
 
 
+def test_ema_window_averages_only_the_latest_chunks():
+    executor = EMAExecutor(StampPolicy(), m=0.5, window=2)
+    executor.reset(1)
+    actions = [executor.act(np.array([[t]], dtype=np.float32), np.array([t == 0]))[0]
+               for t in range(4)]
+    # From step 1 on, only the chunks of steps t and t - 1: [t, 0] (age 0, ACT index 1, weight
+    # exp(-0.5)) and [t - 1, 1] (age 1, index 0, weight 1); the full-window ensemble above
+    # would also average the chunks of steps t - 2 and t - 3.
+    w_new, w_old = math.exp(-0.5), 1.0
+    for t in (1, 2, 3):
+        np.testing.assert_allclose(actions[t], [(w_new * t + w_old * (t - 1)) / (w_new + w_old),
+                                                w_old / (w_new + w_old)], rtol=1e-6)
+    # A window of one is Vanilla-C: the newest chunk's first action.
+    one = EMAExecutor(StampPolicy(), window=1)
+    one.reset(1)
+    for t in range(3):
+        a = one.act(np.array([[t]], dtype=np.float32), np.array([t == 0]))[0]
+        np.testing.assert_allclose(a, [t, 0])
+    assert make_executor("ema", StampPolicy(), ema_window=2).window == 2
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(window=5), r"window must lie in \[1, horizon=4\], got 5"),
+    (dict(window=0), r"window must lie in \[1, horizon=4\], got 0"),
+    (dict(window=2.0), r"window must lie in \[1, horizon=4\], got 2.0"),
+    (dict(window=2, replan_every=3), r"replan_every must lie in \[1, window=2\]"),
+])
+def test_ema_rejects_a_window_it_cannot_fill(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        EMAExecutor(StampPolicy(), **kwargs)
+
+
 def test_bid_terms_on_hand_made_samples():
     # One env, N = 3 strong and 3 weak chunks of 3 one-dimensional steps; K = 3 (keep all).
     strong = np.array([0.0, 1.0, 2.0])[None, :, None, None].repeat(3, axis=2)

@@ -51,6 +51,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--ema-m", type=float, default=0.01, help="EMA: ensemble coefficient m")
     p.add_argument("--ema-replan-every", type=int, default=1,
                    help="EMA: steps between predictions (1: every step, as ACT)")
+    p.add_argument("--ema-window", type=int, default=None,
+                   help="EMA: average only the chunks of the last N steps (default: all l, as "
+                        "ACT; N = k averages the candidates TAS selects among)")
     p.add_argument("--selector", default=None,
                    help="tas, tas-sample: shipped selector or run folder")
     p.add_argument("--episodes", type=int, default=500)
@@ -173,6 +176,7 @@ def run(args: argparse.Namespace) -> int:
                 executor = make_executor(name, policy, n_action_steps=args.n_action_steps,
                                          weak_policy=weak, ema_m=args.ema_m,
                                          ema_replan_every=args.ema_replan_every,
+                                         ema_window=args.ema_window,
                                          bid_samples=args.bid_samples)
             except ValueError as err:
                 raise SystemExit(f"{name}: {err}") from None

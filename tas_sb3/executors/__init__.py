@@ -21,7 +21,7 @@ BASELINE_EXECUTORS = ("open-loop", "closed-loop", "ema", "bid-o", "bid-c")
 
 def make_executor(name: str, policy: ChunkingPolicy, *, n_action_steps: int = 8,
                   weak_policy: ChunkingPolicy | None = None, ema_m: float = 0.01,
-                  ema_replan_every: int = 1,
+                  ema_replan_every: int = 1, ema_window: int | None = None,
                   bid_samples: int = 20, **bid_kwargs: Any) -> Executor:
     """The baseline executor ``name`` (see :data:`BASELINE_EXECUTORS`) over ``policy``.
 
@@ -33,7 +33,7 @@ def make_executor(name: str, policy: ChunkingPolicy, *, n_action_steps: int = 8,
     if name == "closed-loop":
         return ClosedLoopExecutor(policy)
     if name == "ema":
-        return EMAExecutor(policy, ema_m, ema_replan_every)
+        return EMAExecutor(policy, ema_m, ema_replan_every, ema_window)
     if name in ("bid-o", "bid-c"):
         if weak_policy is None:
             raise ValueError(f"{name} needs a weak policy (an early checkpoint of the same run)")

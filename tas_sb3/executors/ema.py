@@ -34,29 +34,39 @@ class EMAExecutor(Executor):
 
     With ``replan_every = n > 1`` a chunk is predicted only every ``n`` steps and the ensemble
     runs over those (the overlapping parts of consecutive chunks); ACT's ensemble is ``n = 1``.
+    With ``window = w < l`` only the chunks of the last ``w`` steps are averaged: with ``w = k``
+    the ensemble averages exactly the candidates TAS selects among.
 
     :param policy: the frozen chunking policy
     :param m: ACT's ensemble coefficient (0.01 in ACT; 0 averages uniformly)
     :param replan_every: steps between predictions (1: every step, as ACT)
+    :param window: how many of the latest steps' chunks are averaged (``None``: all ``l``, as
+        ACT)
     """
 
     name = "ema"
 
-    def __init__(self, policy: ChunkingPolicy, m: float = 0.01, replan_every: int = 1) -> None:
+    def __init__(self, policy: ChunkingPolicy, m: float = 0.01, replan_every: int = 1,
+                 window: int | None = None) -> None:
         super().__init__(policy)
         if not np.isfinite(m):
             raise ValueError(f"m must be a finite number, got {m!r}")
-        if not 1 <= replan_every <= policy.horizon:
-            raise ValueError(f"replan_every must lie in [1, horizon={policy.horizon}], "
-                             f"got {replan_every}")
+        window = policy.horizon if window is None else window
+        if isinstance(window, bool) or not isinstance(window, (int, np.integer)) \
+                or not 1 <= window <= policy.horizon:
+            raise ValueError(f"window must lie in [1, horizon={policy.horizon}], got {window}")
+        if not 1 <= replan_every <= window:
+            raise ValueError(f"replan_every must lie in [1, window={window}] (the ensemble "
+                             f"needs a prediction inside its window), got {replan_every}")
         self.m = float(m)
         self.replan_every = replan_every
+        self.window = window
         self.cache: CandidateCache | None = None
         self._step = np.zeros(0, dtype=np.int64)
 
     def reset(self, n_envs: int) -> None:
         super().reset(n_envs)
-        self.cache = CandidateCache(n_envs, self.policy.horizon, self.policy.horizon,
+        self.cache = CandidateCache(n_envs, self.window, self.policy.horizon,
                                     self.policy.action_dim)
         self._step = np.zeros(n_envs, dtype=np.int64)
 
@@ -74,7 +84,7 @@ class EMAExecutor(Executor):
         if plan.any():
             chunks[plan] = self.predict_chunks(histories[plan])
         self.cache.push(chunks)
-        ages = np.arange(self.policy.horizon)
+        ages = np.arange(self.window)
         predicted = (self._step[:, None] - ages) % self.replan_every == 0
         self._step += 1
         weights = ensemble_weights(self.cache.mask() & predicted, self.m)
