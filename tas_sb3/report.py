@@ -83,7 +83,8 @@ PAPER: dict[str, dict[str, tuple[float, float | None]]] = {
 }
 """The paper's numbers, shown beside ours."""
 
-ROW_ORDER = ("Vanilla-O", "Vanilla-C", "EMA", "BID-O", "BID-C", "FineTune", "TAS")
+ROW_ORDER = ("Vanilla-O", "Vanilla-C", "EMA", "EMA over the TAS candidates (last k chunks)",
+             "BID-O", "BID-C", "FineTune", "TAS")
 COL_ORDER = ("MLP", "CVAE", "VQ-BeT", "DP")
 MUJOCO_ORDER = ("peg-insertion", "peg-insertion-noisy", "peg-and-cap", "peg-and-cap-noisy",
                 "two-pegs", "two-pegs-noisy")
