@@ -119,9 +119,9 @@ def test_ema_window_averages_only_the_latest_chunks():
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    (dict(window=5), r"window must lie in \[1, horizon=4\], got 5"),
-    (dict(window=0), r"window must lie in \[1, horizon=4\], got 0"),
-    (dict(window=2.0), r"window must lie in \[1, horizon=4\], got 2.0"),
+    (dict(window=5), r"window must be an int in \[1, horizon=4\], got 5"),
+    (dict(window=0), r"window must be an int in \[1, horizon=4\], got 0"),
+    (dict(window=2.0), r"window must be an int in \[1, horizon=4\], got 2.0"),
     (dict(window=2, replan_every=3), r"replan_every must lie in \[1, window=2\]"),
 ])
 def test_ema_rejects_a_window_it_cannot_fill(kwargs, message):

@@ -54,10 +54,12 @@ class EMAExecutor(Executor):
         window = policy.horizon if window is None else window
         if isinstance(window, bool) or not isinstance(window, (int, np.integer)) \
                 or not 1 <= window <= policy.horizon:
-            raise ValueError(f"window must lie in [1, horizon={policy.horizon}], got {window}")
+            raise ValueError(f"window must be an int in [1, horizon={policy.horizon}], "
+                             f"got {window!r}")
         if not 1 <= replan_every <= window:
             raise ValueError(f"replan_every must lie in [1, window={window}] (the ensemble "
-                             f"needs a prediction inside its window), got {replan_every}")
+                             f"window, the horizon by default: it needs a prediction inside "
+                             f"it), got {replan_every}")
         self.m = float(m)
         self.replan_every = replan_every
         self.window = window
