@@ -26,6 +26,7 @@ from tas_sb3.tas.train import (
     make_train_env,
     open_loop_indices,
     selector_policy_kwargs,
+    shared_cores_warning,
     train,
     warm_start,
 )
@@ -325,6 +326,12 @@ def test_gradient_steps_run_on_update_threads_and_rollouts_on_torch_threads(tmp_
     finally:
         torch.set_num_threads(threads)
     assert 1 <= default_update_threads() <= 4
+    # Another job beside two update threads on two cores: a warning that names the fix.
+    assert "update_threads:1" in shared_cores_warning(2, load=1.1, cpus=2)
+    assert "update_threads:1" in shared_cores_warning(4, load=14.0, cpus=16)
+    assert shared_cores_warning(2, load=0.3, cpus=2) is None  # idle
+    assert shared_cores_warning(1, load=3.0, cpus=2) is None  # one update thread
+    assert shared_cores_warning(4, load=3.0, cpus=16) is None  # cores to spare
     assert TASTrainConfig.for_env().update_threads == 0  # 0: default_update_threads()
     with pytest.raises(ValueError, match="update_threads"):
         toy_config(tmp_path, update_threads=-1)

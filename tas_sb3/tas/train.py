@@ -644,11 +644,29 @@ def warm_start(model: PPO, steps: int, smoothing: float, k: int, epochs: int = 2
 def default_update_threads() -> int:
     """The CPUs this process may run on, at most 4 (past that, PPO's minibatches of a few
     thousand rows gain little)."""
+    return max(1, min(_cpus(), 4))
+
+
+def _cpus() -> int:
+    """The CPUs this process may run on."""
     try:
-        cpus = len(os.sched_getaffinity(0))
+        return len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
-        cpus = os.cpu_count() or 1
-    return max(1, min(cpus, 4))
+        return os.cpu_count() or 1
+
+
+def shared_cores_warning(update_threads: int, load: float, cpus: int) -> str | None:
+    """A warning when PPO's update threads (``update_threads``; 0: the default,
+    :func:`default_update_threads`) and the jobs already running (``load``: the 1-min load
+    average, rounded) would together want more than ``cpus`` cores, else None. Two runs each
+    updating on both of this project's 2 cores took 42–49 s per 8,192-step update, against
+    5 s each with one update thread."""
+    threads = update_threads or default_update_threads()
+    if threads < 2 or round(load) + threads <= cpus:
+        return None
+    return (f"other jobs keep the CPUs busy (load {load:.1f} on {cpus}) and PPO's update will "
+            f"run on {threads} threads: while they run, pass --hyperparams update_threads:1 "
+            "(oversubscribed threads can slow every job tenfold)")
 
 
 class PhaseThreads(BaseCallback):
@@ -862,6 +880,10 @@ def train(config: TASTrainConfig, resume: bool = False, command: str | None = No
             f.write(command + "\n")
 
     torch.set_num_threads(config.torch_threads)
+    if hasattr(os, "getloadavg"):
+        warning = shared_cores_warning(config.update_threads, os.getloadavg()[0], _cpus())
+        if warning:
+            console.print(f"[yellow]warning:[/] {warning}")
     set_random_seed(config.seed)
     base = load_base(config.base)
     venv = make_train_env(config, base)
