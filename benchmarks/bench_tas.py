@@ -109,16 +109,21 @@ def closed_loop_step(venv: VecEnv, base) -> Callable[[], None]:
     return step
 
 
-def selector_step(venv: VecEnv, model: PPO | None, execute: bool = True) -> Callable[[], None]:
+def selector_step(venv: VecEnv, model: PPO | None, execute: bool = True,
+                  predict_times: list[float] | None = None) -> Callable[[], None]:
     """One TAS step: the selector's forward pass (none without a model), then the env with the
-    selector's choices, or with candidate 0 when ``execute`` is false or there is no model."""
+    selector's choices, or with candidate 0 when ``execute`` is false or there is no model.
+    ``predict_times`` collects the CPU seconds of each forward pass."""
     state = {"obs": venv.reset()}
     newest = np.zeros(venv.num_envs, dtype=np.int64)
 
     def step() -> None:
         actions = newest
         if model is not None:
+            start = time.process_time()
             chosen, _ = model.predict(state["obs"], deterministic=False)
+            if predict_times is not None:
+                predict_times.append(time.process_time() - start)
             actions = chosen if execute else newest
         state["obs"], *_ = venv.step(actions)
 
@@ -141,9 +146,10 @@ def rollout_overhead(base, config: TASTrainConfig, n: int, steps: int) -> None:
     tas_venv = TASVecEnvWrapper(DummyVecEnv([pusht] * n), base, k=config.k)
     model = PPO(config.policy, tas_venv, policy_kwargs=selector_policy_kwargs(config, base),
                 device="cpu", seed=0)
+    in_loop: list[float] = []
     t_closed, t_same, t_chosen, t_bare = seconds_per_step(
         closed_loop_step(DummyVecEnv([pusht] * n), base),
-        selector_step(tas_venv, model, execute=False),
+        selector_step(tas_venv, model, execute=False, predict_times=in_loop),
         selector_step(TASVecEnvWrapper(DummyVecEnv([pusht] * n), base, k=config.k), model),
         selector_step(TASVecEnvWrapper(DummyVecEnv([pusht] * n), base, k=config.k), None),
         n=steps)
@@ -163,7 +169,8 @@ def rollout_overhead(base, config: TASTrainConfig, n: int, steps: int) -> None:
         lambda: ActorCriticPolicy.predict(model.policy, obs, deterministic=False), n=steps)
     print(f"   selector predict alone (warm caches) at {n} envs: {1e3 * t_lean:.2f} ms (SB3's "
           f"generic predict {1e3 * t_generic:.2f} ms) of a closed-loop step's "
-          f"{1e3 * t_closed:.2f} ms")
+          f"{1e3 * t_closed:.2f} ms; timed around the call inside the loop (caches cold "
+          f"after 64 env steps) {1e3 * statistics.median(in_loop):.2f} ms")
     # What the activation costs: torch's CPU tanh is several times dearer than ReLU, and the
     # action encoder applies it to k × n_envs rows (untrained; the cost does not depend on the
     # weights). Trained, a ReLU selector learns far slower: 38.2% against 57.4% at 9M env steps

@@ -2,6 +2,7 @@
 
 import pickle
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -12,7 +13,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import DummyVecEnv
 from torch.nn import functional as F
 
-import tas_sb3  # noqa: F401  (policy aliases)
+import tas_sb3  # the policy aliases, and load_selector
 from tas_sb3 import (
     CandidateFrame,
     ExplicitMLPSelectorPolicy,
@@ -187,6 +188,65 @@ def test_selector_tanh_is_torchs_tanh_with_and_without_autograd():
     with torch.no_grad():
         rollout = model.policy.selector_logits(obs)
     torch.testing.assert_close(model.policy.selector_logits(obs), rollout, rtol=0, atol=1e-5)
+
+
+def _layerwise_logits(policy, obs) -> torch.Tensor:
+    """A selector's logits computed as its modules define them, layer by layer (the rollout
+    path folds them; see ``_MLP._folded_forward``), with torch's own cosine similarity."""
+    def run(mlp, x):
+        for layer in mlp:
+            x = layer.forward(x)
+        return x
+
+    batch = policy.pi_features_extractor.inputs(obs)
+    selector = policy.selector
+    if hasattr(selector, "action_encoder"):
+        keys = run(selector.action_encoder, batch.candidates)
+        query = run(selector.state_encoder, batch.features)
+        logits = F.cosine_similarity(keys, query[:, None], dim=-1) / selector.temperature
+    elif hasattr(selector, "scorer"):
+        context = batch.features[:, None].expand(-1, batch.candidates.shape[1], -1)
+        logits = run(selector.scorer, torch.cat([context, batch.candidates], -1)).squeeze(-1)
+    else:
+        logits = run(selector.net, batch.features)
+    return logits.masked_fill(batch.masked, -1e8)
+
+
+@pytest.mark.parametrize("name", POLICIES)
+def test_rollout_logits_equal_the_layerwise_ones_bit_for_bit(name):
+    # Without autograd the selectors fold tanh's powers of two into their weights: the same
+    # bits, so shipped selectors choose exactly as when their results were recorded; and
+    # after an update (new weights) the folded weights follow.
+    model = PPO(name, make_venv(8), n_steps=16, batch_size=64, n_epochs=1, seed=0,
+                policy_kwargs={"net_arch": [32, 32]})
+    policy = model.policy
+    obs, _ = policy.obs_to_tensor(model.get_env().reset())
+    for _ in range(2):
+        with torch.no_grad():
+            torch.nn.utils.vector_to_parameters(  # weights of every size, not only the init's
+                torch.nn.utils.parameters_to_vector(policy.selector.parameters())
+                + 0.3 * torch.randn(sum(p.numel() for p in policy.selector.parameters())),
+                policy.selector.parameters())
+            folded, layerwise = policy.selector_logits(obs), _layerwise_logits(policy, obs)
+        assert torch.equal(folded, layerwise)
+        model.learn(128)  # an optimizer step changes the weights in place
+
+
+def test_a_shipped_selector_rolls_out_on_pusht_exactly_as_layer_by_layer():
+    agent = tas_sb3.load_selector("pusht-keypoints-mlp-tas")
+    policy = agent.model.policy
+    venv = agent.wrap(DummyVecEnv([lambda: gym.make("tas_sb3/PushT-v0",
+                                                    obs_type="keypoints")] * 8))
+    venv.seed(0)
+    obs = venv.reset()
+    for _ in range(24):
+        tensors = {key: torch.as_tensor(value) for key, value in obs.items()}
+        with torch.inference_mode():
+            logits = _layerwise_logits(policy, tensors)
+            assert torch.equal(policy.selector_logits(tensors), logits)
+        actions, _ = policy.predict(obs, deterministic=True)
+        np.testing.assert_array_equal(actions, logits.argmax(-1).numpy())
+        obs, *_ = venv.step(actions)
 
 
 def test_training_cosine_is_torchs_cosine_similarity():

@@ -289,12 +289,59 @@ def _gain(span: np.ndarray) -> np.ndarray:
 class _MLP(nn.Sequential):
     """``nn.Sequential`` that calls its layers' ``forward`` directly: the selector's layers are
     small enough that the per-module hook machinery of ``__call__`` costs a tenth of their
-    rollout time. Module hooks on the layers themselves therefore do not fire."""
+    rollout time. Module hooks on the layers themselves therefore do not fire.
+
+    A selector's MLP (``Linear`` layers with :class:`_Tanh` between them) runs without autograd
+    (rollouts, evaluation) as :meth:`_folded_forward`, which gives the same bits with half the
+    elementwise passes."""
+
+    def __init__(self, *layers: nn.Module) -> None:
+        super().__init__(*layers)
+        kinds = [type(layer) for layer in self]
+        self._foldable = len(kinds) % 2 == 1 and all(
+            kind is (nn.Linear if i % 2 == 0 else _Tanh) for i, kind in enumerate(kinds))
+        self._folded: list[tuple[torch.Tensor, torch.Tensor]] = []
+        self._folded_key: tuple[tuple[int, int], ...] = ()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self._foldable and not torch.is_grad_enabled():
+            return self._folded_forward(x)
         for layer in self:
             x = layer.forward(x)
         return x
+
+    def _folded_forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``forward`` with the powers of two of ``tanh(z) = 2 σ(2z) − 1`` moved into the
+        weights: each hidden layer is ``σ(z') − ½`` of a pre-activation ``z'`` whose weights
+        carry the factors (2 for the ``2z``, 2 for the previous layer's ``2·``). Scaling by a
+        power of two is exact in binary floating point and commutes with every rounding of a
+        matrix product, so the output equals ``forward``'s bit for bit, in two elementwise
+        passes per hidden layer instead of four."""
+        folded = self._folded_weights()
+        shape = x.shape
+        x = x.reshape(-1, shape[-1])
+        for i, (weight, bias) in enumerate(folded):
+            x = torch.addmm(bias, x, weight.t())
+            if i < len(folded) - 1:
+                x = torch.sigmoid_(x).sub_(0.5)
+        return x.reshape(*shape[:-1], x.shape[-1])
+
+    def _folded_weights(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """The weights of :meth:`_folded_forward`, rebuilt whenever a parameter changes (an
+        optimizer step or a load bumps its version)."""
+        linears = list(self._modules.values())[::2]
+        # Through _parameters: attribute access to a module's parameters is slow at this rate.
+        key = tuple((p._version, p.data_ptr()) for layer in linears
+                    for p in layer._parameters.values())
+        if key != self._folded_key:
+            with torch.no_grad():
+                last = len(linears) - 1
+                self._folded = [
+                    (layer.weight * ((1.0 if i == 0 else 2.0) * (1.0 if i == last else 2.0)),
+                     layer.bias * (1.0 if i == last else 2.0))
+                    for i, layer in enumerate(linears)]
+            self._folded_key = key
+        return self._folded
 
 
 def _sigmoid_tanh(x: torch.Tensor) -> torch.Tensor:
@@ -372,7 +419,7 @@ class CosineSelector(nn.Module):
         keys = self.action_encoder(candidates)
         if torch.is_grad_enabled() and keys.requires_grad:
             return _cosine(keys, query) / self.temperature
-        return F.cosine_similarity(keys, query.unsqueeze(1), dim=-1) / self.temperature
+        return _cosine_inference(keys, query) / self.temperature
 
 
 def _cosine(keys: torch.Tensor, query: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
@@ -381,11 +428,22 @@ def _cosine(keys: torch.Tensor, query: torch.Tensor, eps: float = 1e-8) -> torch
     Torch's version expands the query to the keys' shape first, and its forward and backward
     then cost several more elementwise passes over ``[B, k, d]``: at PPO's minibatch of 2048
     (``[2048, 8, 64]``) about twice the time of this one. Without autograd (rollouts,
-    evaluation) the selectors use torch's, which is cheaper at rollout batch sizes and leaves
-    the shipped selectors' choices as they were recorded."""
+    evaluation) the selectors use :func:`_cosine_inference`, torch's arithmetic bit for bit,
+    which leaves the shipped selectors' choices as they were recorded."""
     q = query / torch.linalg.vector_norm(query, dim=-1, keepdim=True).clamp_min(eps)
     norms = torch.linalg.vector_norm(keys, dim=-1).clamp_min(eps)
     return (keys * q.unsqueeze(1)).sum(-1) / norms
+
+
+def _cosine_inference(keys: torch.Tensor, query: torch.Tensor, eps: float = 1e-8
+                      ) -> torch.Tensor:
+    """``F.cosine_similarity(keys, query[:, None], dim=-1)`` bit for bit, without autograd:
+    the same operations in the same order as torch's, except that the query is normalized
+    once rather than after its expansion to the keys' shape (torch's takes the norm of, and
+    divides, ``k`` copies of it)."""
+    key_norms = torch.linalg.vector_norm(keys, dim=-1, keepdim=True).clamp_min_(eps)
+    query_norm = torch.linalg.vector_norm(query, dim=-1, keepdim=True).clamp_min_(eps)
+    return ((keys / key_norms) * (query / query_norm).unsqueeze(1)).sum(-1)
 
 
 class ImplicitMLPSelector(nn.Module):
