@@ -221,15 +221,17 @@ def test_rollout_logits_equal_the_layerwise_ones_bit_for_bit(name):
                 policy_kwargs={"net_arch": [32, 32]})
     policy = model.policy
     obs, _ = policy.obs_to_tensor(model.get_env().reset())
+    with torch.no_grad():  # weights of every size, not only the init's
+        for param in policy.selector.parameters():
+            param.add_(0.3 * torch.randn_like(param))
     for _ in range(2):
         with torch.no_grad():
-            torch.nn.utils.vector_to_parameters(  # weights of every size, not only the init's
-                torch.nn.utils.parameters_to_vector(policy.selector.parameters())
-                + 0.3 * torch.randn(sum(p.numel() for p in policy.selector.parameters())),
-                policy.selector.parameters())
             folded, layerwise = policy.selector_logits(obs), _layerwise_logits(policy, obs)
         assert torch.equal(folded, layerwise)
-        model.learn(128)  # an optimizer step changes the weights in place
+        before = [p.detach().clone() for p in policy.selector.parameters()]
+        model.learn(128)  # PPO's optimizer steps change the weights in place
+        after = list(policy.selector.parameters())
+        assert not all(torch.equal(a, b) for a, b in zip(before, after, strict=True))
 
 
 def test_a_shipped_selector_rolls_out_on_pusht_exactly_as_layer_by_layer():
