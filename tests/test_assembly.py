@@ -220,7 +220,8 @@ SHIPPED_BASES = [(f"{task}-mlp", task) for task in TASKS] + [
     (f"{task}-diffusion", task) for task in TASKS] + [  # then those cloned under noise
     ("peg-and-cap-noisy-mlp", "peg-and-cap-noisy"), ("two-pegs-noisy-mlp", "two-pegs-noisy"),
     ("peg-insertion-noisy-diffusion", "peg-insertion-noisy"),
-    ("peg-and-cap-noisy-diffusion", "peg-and-cap-noisy")]
+    ("peg-and-cap-noisy-diffusion", "peg-and-cap-noisy"),
+    ("two-pegs-noisy-diffusion", "two-pegs-noisy")]
 
 
 @pytest.mark.parametrize(("name", "task"), SHIPPED_BASES)
