@@ -244,7 +244,8 @@ def test_shipped_bases_fit_their_tasks(name, task):
     ("peg-and-cap-noisy-mlp-tas", "peg-and-cap-noisy-mlp", "tas_sb3/PegAndCapNoisy-v0"),
     ("two-pegs-noisy-mlp-tas", "two-pegs-noisy-mlp", "tas_sb3/TwoPegsNoisy-v0"),
     ("peg-insertion-noisy-diffusion-tas", "peg-insertion-noisy-diffusion",
-     "tas_sb3/PegInsertionNoisy-v0")])
+     "tas_sb3/PegInsertionNoisy-v0"),
+    ("two-pegs-noisy-diffusion-tas", "two-pegs-noisy-diffusion", "tas_sb3/TwoPegsNoisy-v0")])
 def test_shipped_noisy_selectors_load_and_play(name, base, env_id):
     from tas_sb3.evaluation import evaluate
     from tas_sb3.tas.agent import load_selector
