@@ -267,6 +267,41 @@ def test_env_renders_the_recorded_images():
         np.testing.assert_array_equal(obs, PUSHT_IMAGE_LAYOUT.join(image, state[:2]))
 
 
+def test_shipped_image_diffusion_reads_the_held_out_demonstrations():
+    policy = load_chunking_policy("pusht-image-diffusion")
+    assert policy.metadata["task"] == "pusht-image" and policy.is_stochastic
+    assert policy.metadata["eval"]["open-loop"]["n_episodes"] >= 500
+    assert policy.horizon == 32 and policy.obs_horizon == 2
+    if not ZARR.exists():
+        pytest.skip(f"{ZARR} not present")
+    # Four steps of each episode held out of its training, with the step before as history.
+    buf = ReplayBuffer(ZARR)
+    ends = np.asarray(buf.episode_ends)
+    starts = np.concatenate([[0], ends[:-1]])
+    episodes = np.asarray(policy.metadata["val_episodes"])
+    rows = (starts[episodes, None] + np.array([0.1, 0.3, 0.5, 0.7])
+            * (ends - starts)[episodes, None]).astype(int).reshape(-1)
+    history = np.stack([rows - 1, rows], 1)
+    images = buf.read_rows("img", history.reshape(-1), dtype=np.uint8)
+    agent = buf.read_rows("state", history.reshape(-1))[:, :2]
+    obs = PUSHT_IMAGE_LAYOUT.join(images, agent).reshape(len(rows), 2, -1)
+    actions = buf.read_rows("action", (rows[:, None] + np.arange(8)).reshape(-1))
+    actions = actions.reshape(len(rows), 8, 2)
+
+    def error(history: np.ndarray) -> float:
+        torch.manual_seed(0)
+        chunk = policy.predict_chunk(history)[:, :8]
+        return float(np.linalg.norm(chunk - actions, axis=-1).mean())
+
+    # Nearer the recorded actions than holding the agent where it is, and much nearer than
+    # with the frames of other steps beside the same agent positions: it reads the image.
+    hold = float(np.linalg.norm(agent.reshape(len(rows), 2, 2)[:, 1:] - actions, axis=-1).mean())
+    swapped = obs.copy()
+    swapped[..., :PUSHT_IMAGE_LAYOUT.image_size] = np.roll(
+        obs[..., :PUSHT_IMAGE_LAYOUT.image_size], 7, axis=0)
+    assert error(obs) < hold and 1.5 * error(obs) < error(swapped)
+
+
 def test_bc_command_trains_pusht_image(tmp_path, monkeypatch):
     monkeypatch.delenv(PUSHT_ZARR_ENV, raising=False)
     with pytest.raises(SystemExit, match=PUSHT_ZARR_ENV):
