@@ -60,6 +60,8 @@ def test_run_folder_and_resume_match_an_uninterrupted_run(tmp_path):
     assert load_chunking_policy(tmp_path / "full/policy").metadata["step"] == 40
     run = json.loads((tmp_path / "full/run.json").read_text())
     assert run["bc_config"]["steps"] == 40 and len(run["val_episodes"]) == 1
+    assert load_chunking_policy(tmp_path / "full/policy").metadata["val_episodes"] \
+        == run["val_episodes"]
 
     # A run killed after step 30: its last resumable checkpoint is step 20.
     shutil.copytree(tmp_path / "full", tmp_path / "resumed")

@@ -334,7 +334,10 @@ def train_bc(policy: TorchChunkingPolicy, obs: np.ndarray | ImageObsStore, actio
     elapsed = elapsed_before
 
     def save_policy(name: str, step_: int, extra: dict[str, Any] | None = None) -> Path:
+        # The held-out episodes travel with the checkpoint, so that it can be checked on
+        # demonstrations it never saw.
         return ema.save(out / name, {"step": step_, "wall_time_s": round(elapsed, 1),
+                                     "val_episodes": val_eps.tolist(),
                                      **(extra or {}), **(run_info or {})})
 
     columns = (TextColumn("[bold]bc {task.fields[arch]}"), BarColumn(), MofNCompleteColumn(),
