@@ -276,8 +276,7 @@ def test_shipped_image_diffusion_reads_the_held_out_demonstrations():
         pytest.skip(f"{ZARR} not present")
     # Four steps of each episode held out of its training, with the step before as history.
     buf = ReplayBuffer(ZARR)
-    ends = np.asarray(buf.episode_ends)
-    starts = np.concatenate([[0], ends[:-1]])
+    starts, ends = buf.episode_starts, np.asarray(buf.episode_ends)
     episodes = np.asarray(policy.metadata["val_episodes"])
     rows = (starts[episodes, None] + np.array([0.1, 0.3, 0.5, 0.7])
             * (ends - starts)[episodes, None]).astype(int).reshape(-1)
@@ -299,7 +298,8 @@ def test_shipped_image_diffusion_reads_the_held_out_demonstrations():
     swapped = obs.copy()
     swapped[..., :PUSHT_IMAGE_LAYOUT.image_size] = np.roll(
         obs[..., :PUSHT_IMAGE_LAYOUT.image_size], 7, axis=0)
-    assert error(obs) < hold and 1.5 * error(obs) < error(swapped)
+    own = error(obs)
+    assert own < hold and 1.5 * own < error(swapped)
 
 
 def test_bc_command_trains_pusht_image(tmp_path, monkeypatch):
