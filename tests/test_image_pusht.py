@@ -27,6 +27,8 @@ from tas_sb3.cli import main
 from tas_sb3.data import PUSHT_IMAGE_LAYOUT, ImageObsStore, ReplayBuffer, load_pusht_image_demos
 from tas_sb3.envs.pusht_render import PushTRenderer
 from tas_sb3.tas import TASVecEnvWrapper
+from tas_sb3.tas.policies import CandidateFrame, SelectorInputs
+from tas_sb3.tas.train import TASTrainConfig, selector_policy_kwargs
 from tas_sb3.tasks import PUSHT_ZARR_ENV
 
 ZARR = Path(__file__).resolve().parents[1].parent / "shared/data/pusht/pusht_cchi_v7_replay.zarr"
@@ -336,3 +338,29 @@ def test_tas_vec_wrapper_observes_image_features():
     # The selector sees exactly what encode() gives for the env's current history.
     history = env.engine._history
     np.testing.assert_array_equal(obs["obs"], policy.encode(history))
+
+
+def test_image_preset_frames_candidates_as_offsets_from_the_agent():
+    # The preset names the agent x, y after the flat frame; the selector must see each
+    # candidate as (a − agent) / 25 px, the agent read from the env's physics.
+    policy = tiny_policy(obs_horizon=2).eval()
+    config = TASTrainConfig.for_env("tas_sb3/PushT-v0", "pixels_agent_pos_flat")
+    assert config.base == "pusht-image-diffusion"
+    venv = DummyVecEnv([lambda: gym.make("tas_sb3/PushT-v0", obs_type="pixels_agent_pos_flat")
+                        for _ in range(2)])
+    env = TASVecEnvWrapper(venv, policy, k=4)
+    env.seed(3)
+    env.reset()
+    for _ in range(3):
+        obs, *_ = env.step(np.array([0, 1]))
+    frame = selector_policy_kwargs(config, policy)["candidate_frame"]
+    inputs = SelectorInputs(env.observation_space, frame).inputs(
+        {key: torch.as_tensor(value) for key, value in obs.items()})
+    agent = np.array([e.unwrapped._agent.position for e in venv.envs])
+    expected = (policy.action_normalizer.unnormalize(obs["candidates"]) - agent[:, None]) / 25
+    valid = obs["mask"] > 0
+    np.testing.assert_allclose(inputs.candidates[..., :2].numpy()[valid], expected[valid],
+                               atol=1e-4)
+    # A reference inside the image is not a position: the error names the state part.
+    with pytest.raises(ValueError, match="state part"):
+        CandidateFrame.for_base(policy, (0, 1), 25.0)

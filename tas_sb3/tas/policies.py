@@ -111,9 +111,17 @@ class CandidateFrame:
         :param obs_history: the wrapper's ``"obs"`` stacks the base's ``c`` observations
             (``obs_history=True``): the obs bounds repeat ``c`` times; the reference indices
             still name entries of the newest observation, which comes first
+
+        For a base with ``encode()`` (an image base), TAS observes its features, which end
+        with the ``c`` frames' normalized states: the reference indices then name entries of
+        the env observation's state part (e.g. the agent x, y after a flat image) and are
+        moved to the newest frame's state in the features, with the bounds chosen so that the
+        selector maps the obs-normalized reference into the candidates' units.
         """
         indices = None if reference_indices is None else tuple(int(i) for i in reference_indices)
         scale = np.broadcast_to(np.asarray(scale, dtype=np.float64), (base.action_dim,))
+        if indices is not None and hasattr(base, "encode"):
+            return cls._for_encoded(base, indices, scale)
         obs_bounds: dict[str, tuple[float, ...]] = {}
         obs_normalizer = getattr(base, "obs_normalizer", None)
         if normalize_obs and obs_normalizer is not None and not hasattr(base, "encode"):
@@ -128,6 +136,34 @@ class CandidateFrame:
             return cls(None, norm_scale, **obs_bounds)
         return cls(indices, norm_scale, tuple(normalizer.low.tolist()),
                    tuple(normalizer.high.tolist()), **obs_bounds)
+
+    @classmethod
+    def _for_encoded(cls, base: Any, indices: tuple[int, ...],
+                     scale: np.ndarray) -> CandidateFrame:
+        """:meth:`for_base` for a base that TAS observes through ``encode()``."""
+        layout = getattr(base, "layout", None)
+        obs_normalizer = getattr(base, "obs_normalizer", None)
+        normalizer = getattr(base, "action_normalizer", None)
+        if layout is None or obs_normalizer is None or normalizer is None:
+            raise ValueError("a candidate frame reference on a base with encode() needs the "
+                             "base's image layout and its obs and action normalizers (a "
+                             "tas-sb3 image policy); use frame_reference=None for this base")
+        state_start = layout.image_size
+        bad = [i for i in indices if i != -1 and not state_start <= i < layout.size]
+        if bad:
+            raise ValueError(f"frame_reference {bad}: on an image base the reference must name "
+                             f"entries of the observation's state part, "
+                             f"{state_start}..{layout.size - 1}")
+        # The newest frame's state is the last state_dim entries of the features.
+        newest = base.feature_dim - layout.state_dim
+        at = [max(i, state_start) for i in indices]
+        feature_indices = tuple(-1 if i == -1 else newest + i - state_start for i in indices)
+        # The action bounds in obs-normalized units: the selector's MinMax map of the reference
+        # over these is then obs-normalized -> env units -> action-normalized.
+        low = (normalizer.low - obs_normalizer.low[at]) * obs_normalizer.scale[at] - 1.0
+        high = (normalizer.high - obs_normalizer.low[at]) * obs_normalizer.scale[at] - 1.0
+        norm_scale = tuple(np.where(normalizer.scale > 0, scale * normalizer.scale, 1.0).tolist())
+        return cls(feature_indices, norm_scale, tuple(low.tolist()), tuple(high.tolist()))
 
 
 @dataclass(frozen=True)

@@ -52,6 +52,7 @@ from stable_baselines3.common.vec_env import (
 )
 
 from tas_sb3.chunking import load_chunking_policy
+from tas_sb3.data import PUSHT_IMAGE_LAYOUT
 from tas_sb3.envs.sharded import ShardedVecEnv
 from tas_sb3.evaluation import EvalResult, evaluate
 from tas_sb3.executors.base import Executor
@@ -109,6 +110,15 @@ PRESETS: dict[str, dict[str, Any]] = {
         # Agent x, y are entries 18, 19 of the keypoint observation: candidates become offsets
         # from the agent, 25 px per unit (DESIGN.md, "What a quick prototype taught us").
         "frame_reference": (18, 19),
+        "frame_scale": 25.0,
+        "temperature": 0.05,
+        "warm_start_steps": 20_000,
+    },
+    # Image PushT: TAS observes the image base's features; the reference names the agent x, y
+    # after the flat frame, which CandidateFrame.for_base finds in the features.
+    "tas_sb3/PushT-v0:pixels_agent_pos_flat": {
+        "base": "pusht-image-diffusion",
+        "frame_reference": (PUSHT_IMAGE_LAYOUT.image_size, PUSHT_IMAGE_LAYOUT.image_size + 1),
         "frame_scale": 25.0,
         "temperature": 0.05,
         "warm_start_steps": 20_000,
