@@ -4,6 +4,7 @@ import json
 import shutil
 
 import numpy as np
+import pytest
 import torch
 
 from tas_sb3.chunking import MinMaxNormalizer, MLPConfig, MLPPolicy, load_chunking_policy
@@ -85,3 +86,27 @@ def test_bc_command_trains_pusht_keypoints(tmp_path):
     assert policy.metadata["task"] == "pusht-keypoints"
     assert policy.config.obs_shape == (20,) and policy.horizon == 32
     assert policy.predict_chunk(np.full((2, 2, 20), 200.0)).shape == (2, 32, 2)
+
+
+def test_init_from_starts_at_a_checkpoint_and_refuses_another_network(tmp_path):
+    start = _toy_run(tmp_path / "start", 40)
+    rng = np.random.default_rng(1)
+    obs = 5 + 2 * rng.normal(size=(60, 4)).astype(np.float32)   # other data, other bounds
+    actions = obs[:, :2] * 3
+    config = MLPConfig(obs_shape=(4,), horizon=4, hidden_dims=(32,), dropout=0.1)
+    fresh = MLPPolicy(config, MinMaxNormalizer.fit(obs), MinMaxNormalizer.fit(actions))
+    # A learning rate too small to move the weights: the run exports its starting point.
+    cfg = BCConfig(steps=1, batch_size=16, lr=1e-12, warmup_steps=0, eval_every=1,
+                   checkpoint_every=1, early_step=1, val_fraction=0.0,
+                   init_from=str(tmp_path / "start/policy"))
+    out = train_bc(fresh, obs, actions, np.array([30, 60]), cfg, tmp_path / "cont")
+    np.testing.assert_array_equal(out.obs_normalizer.low, start.obs_normalizer.low)
+    np.testing.assert_array_equal(out.action_normalizer.high, start.action_normalizer.high)
+    history = rng.normal(size=(3, 2, 4)).astype(np.float32)
+    np.testing.assert_allclose(out.predict_chunk(history), start.predict_chunk(history),
+                               rtol=0, atol=1e-5)
+
+    wider = MLPPolicy(MLPConfig(obs_shape=(4,), horizon=4, hidden_dims=(64,)),
+                      MinMaxNormalizer.fit(obs), MinMaxNormalizer.fit(actions))
+    with pytest.raises(ValueError, match="different network"):
+        train_bc(wider, obs, actions, np.array([30, 60]), cfg, tmp_path / "wider")

@@ -42,7 +42,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from safetensors.torch import load_file, save_file
 
-from tas_sb3.chunking.policy import TorchChunkingPolicy
+from tas_sb3.chunking.policy import TorchChunkingPolicy, load_chunking_policy
 from tas_sb3.data.image_obs import ImageObsStore
 
 __all__ = ["BCConfig", "BCWindows", "train_bc"]
@@ -83,6 +83,10 @@ class BCConfig:
     export: str = "last"
     """Which checkpoint becomes ``policy/``: ``"last"`` or ``"best_val"``. On PushT the
     validation MSE flattens early while rollout success keeps rising, so ``"last"``."""
+    init_from: str | None = None
+    """A checkpoint (shipped name or folder) of the same architecture and network shape whose
+    weights and normalization bounds start the run, with a fresh optimizer and learning-rate
+    schedule: continues a finished run or fine-tunes a shipped base. ``None``: random weights."""
     seed: int = 0
     """Seed of the split, initialization, batches and noise."""
     num_threads: int = 1
@@ -256,6 +260,25 @@ def _load_trainer_state(path: Path, model: TorchChunkingPolicy,
     return int(meta.pop("step")), meta
 
 
+def _init_from(policy: TorchChunkingPolicy, spec: str) -> None:
+    """Copy the weights and normalization bounds of checkpoint ``spec`` into ``policy``."""
+    start = load_chunking_policy(spec)
+    if start.arch != policy.arch:
+        raise ValueError(f"BCConfig.init_from: {spec!r} is a {start.arch!r} policy, this run "
+                         f"trains a {policy.arch!r} one")
+    theirs, ours = start.state_dict(), policy.state_dict()
+    differ = sorted(k for k in set(theirs) | set(ours)
+                    if k not in theirs or k not in ours or theirs[k].shape != ours[k].shape)
+    if differ:
+        raise ValueError(f"BCConfig.init_from: {spec!r} has a different network than this "
+                         f"run's config (weights that differ: {differ[:5]}"
+                         f"{' ...' if len(differ) > 5 else ''})")
+    policy.load_state_dict(theirs)
+    # The weights were trained against these bounds; refitted ones could differ (other data).
+    policy.obs_normalizer, policy.action_normalizer = start.obs_normalizer, start.action_normalizer
+    policy.offset_normalizer = start.offset_normalizer
+
+
 def _latest_checkpoint(out: Path) -> Path | None:
     found = sorted((out / "checkpoints").glob("step_*"), key=lambda p: int(p.name[5:]))
     found = [p for p in found if (p / "trainer_state.json").is_file()]
@@ -302,6 +325,8 @@ def train_bc(policy: TorchChunkingPolicy, obs: np.ndarray | ImageObsStore, actio
     # dozen image windows (whose activations would otherwise take gigabytes).
     val_batch = max(1, min(1024, (1 << 22) // (policy.obs_horizon * policy.config.obs_dim)))
 
+    if cfg.init_from is not None:
+        _init_from(policy, cfg.init_from)
     optimizer = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     ema = copy.deepcopy(policy) if cfg.ema_decay is not None else policy
     generator = torch.Generator().manual_seed(cfg.seed)
