@@ -110,3 +110,8 @@ def test_init_from_starts_at_a_checkpoint_and_refuses_another_network(tmp_path):
                       MinMaxNormalizer.fit(obs), MinMaxNormalizer.fit(actions))
     with pytest.raises(ValueError, match="different network"):
         train_bc(wider, obs, actions, np.array([30, 60]), cfg, tmp_path / "wider")
+    other_obs = MLPPolicy(MLPConfig(obs_shape=(5,), horizon=4, hidden_dims=(32,)),
+                          MinMaxNormalizer.fit(np.ones((2, 5))), MinMaxNormalizer.fit(actions))
+    with pytest.raises(ValueError, match="obs_shape"):
+        train_bc(other_obs, np.ones((60, 5), np.float32), actions, np.array([30, 60]), cfg,
+                 tmp_path / "other")

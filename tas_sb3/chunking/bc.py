@@ -86,7 +86,8 @@ class BCConfig:
     init_from: str | None = None
     """A checkpoint (shipped name or folder) of the same architecture and network shape whose
     weights and normalization bounds start the run, with a fresh optimizer and learning-rate
-    schedule: continues a finished run or fine-tunes a shipped base. ``None``: random weights."""
+    schedule: continues a finished run or fine-tunes a shipped base. Keep its ``seed`` so that
+    the same episodes stay held out. ``None``: random weights."""
     seed: int = 0
     """Seed of the split, initialization, batches and noise."""
     num_threads: int = 1
@@ -266,6 +267,11 @@ def _init_from(policy: TorchChunkingPolicy, spec: str) -> None:
     if start.arch != policy.arch:
         raise ValueError(f"BCConfig.init_from: {spec!r} is a {start.arch!r} policy, this run "
                          f"trains a {policy.arch!r} one")
+    for field in ("obs_shape", "action_dim", "relative_to_obs", "image_shape"):
+        if getattr(start.config, field) != getattr(policy.config, field):
+            raise ValueError(f"BCConfig.init_from: {spec!r} has {field} "
+                             f"{getattr(start.config, field)!r}, this run's config "
+                             f"{getattr(policy.config, field)!r}")
     theirs, ours = start.state_dict(), policy.state_dict()
     differ = sorted(k for k in set(theirs) | set(ours)
                     if k not in theirs or k not in ours or theirs[k].shape != ours[k].shape)
