@@ -42,7 +42,11 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from safetensors.torch import load_file, save_file
 
-from tas_sb3.chunking.policy import TorchChunkingPolicy, load_chunking_policy
+from tas_sb3.chunking.policy import (
+    TorchChunkingPolicy,
+    load_chunking_policy,
+    state_dict_mismatch,
+)
 from tas_sb3.data.image_obs import ImageObsStore
 
 __all__ = ["BCConfig", "BCWindows", "train_bc"]
@@ -272,13 +276,11 @@ def _init_from(policy: TorchChunkingPolicy, spec: str) -> None:
             raise ValueError(f"BCConfig.init_from: {spec!r} has {field} "
                              f"{getattr(start.config, field)!r}, this run's config "
                              f"{getattr(policy.config, field)!r}")
-    theirs, ours = start.state_dict(), policy.state_dict()
-    differ = sorted(k for k in set(theirs) | set(ours)
-                    if k not in theirs or k not in ours or theirs[k].shape != ours[k].shape)
-    if differ:
+    theirs = start.state_dict()
+    mismatch = state_dict_mismatch(policy.state_dict(), theirs)
+    if mismatch:
         raise ValueError(f"BCConfig.init_from: {spec!r} has a different network than this "
-                         f"run's config (weights that differ: {differ[:5]}"
-                         f"{' ...' if len(differ) > 5 else ''})")
+                         f"run's config: {mismatch}")
     policy.load_state_dict(theirs)
     # The weights were trained against these bounds; refitted ones could differ (other data).
     policy.obs_normalizer, policy.action_normalizer = start.obs_normalizer, start.action_normalizer

@@ -434,6 +434,19 @@ def fit_obs_normalizer(obs: np.ndarray | ImageObsStore, image_shape: tuple[int, 
                             np.concatenate([np.full(size, 255.0, np.float32), fitted.high]))
 
 
+def state_dict_mismatch(expected: dict[str, torch.Tensor],
+                        tensors: dict[str, torch.Tensor]) -> str | None:
+    """What keeps ``tensors`` from loading where ``expected`` is the state dict (``None``: it
+    loads): missing, unexpected and wrongly shaped weights."""
+    missing = sorted(set(expected) - set(tensors))
+    unexpected = sorted(set(tensors) - set(expected))
+    wrong = sorted(k for k in set(expected) & set(tensors)
+                   if expected[k].shape != tensors[k].shape)
+    if missing or unexpected or wrong:
+        return f"missing {missing}, unexpected {unexpected}, wrong shape {wrong}"
+    return None
+
+
 def _load_checkpoint(path: Path) -> TorchChunkingPolicy:
     if path.is_file():
         path = path.parent
@@ -466,14 +479,9 @@ def _load_checkpoint(path: Path) -> TorchChunkingPolicy:
         norms[name] = MinMaxNormalizer(*(tensors.pop(k).numpy() for k in keys))
     policy = policy_cls(config, norms["obs"], norms["action"], norms.get("offset"))
     tensors = policy_cls.upgrade_state_dict(tensors)
-    expected = policy.state_dict()
-    missing = sorted(set(expected) - set(tensors))
-    unexpected = sorted(set(tensors) - set(expected))
-    wrong = sorted(k for k in set(expected) & set(tensors)
-                   if expected[k].shape != tensors[k].shape)
-    if missing or unexpected or wrong:
-        raise ValueError(f"{weights_path} does not match its {arch} config: missing {missing}, "
-                         f"unexpected {unexpected}, wrong shape {wrong}")
+    mismatch = state_dict_mismatch(policy.state_dict(), tensors)
+    if mismatch:
+        raise ValueError(f"{weights_path} does not match its {arch} config: {mismatch}")
     policy.load_state_dict(tensors)
     policy.eval()
     policy.metadata = header.get("metadata", {})
