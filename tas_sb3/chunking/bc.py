@@ -282,7 +282,7 @@ def _init_from(policy: TorchChunkingPolicy, spec: str) -> None:
         raise ValueError(f"BCConfig.init_from: {spec!r} has a different network than this "
                          f"run's config: {mismatch}")
     policy.load_state_dict(theirs)
-    # The weights were trained against these bounds; refitted ones could differ (other data).
+    # The weights were trained against these bounds, which other data would not reproduce.
     policy.obs_normalizer, policy.action_normalizer = start.obs_normalizer, start.action_normalizer
     policy.offset_normalizer = start.offset_normalizer
 
@@ -299,7 +299,8 @@ def train_bc(policy: TorchChunkingPolicy, obs: np.ndarray | ImageObsStore, actio
              console: Console | None = None) -> TorchChunkingPolicy:
     """Clone ``policy`` from raw (unnormalized) episodes; returns the exported policy.
 
-    The policy's normalizers are refit to ``obs`` and ``actions`` (all episodes) first.
+    The policy's normalizers are refit to ``obs`` and ``actions`` (all episodes) first, unless
+    ``cfg.init_from`` names a checkpoint: then its weights and bounds are copied in.
 
     :param policy: a freshly built policy of any architecture.
     :param obs: ``[N, *obs_shape]`` observations, episodes concatenated, or an
@@ -319,11 +320,14 @@ def train_bc(policy: TorchChunkingPolicy, obs: np.ndarray | ImageObsStore, actio
 
     windows = BCWindows(obs, actions, episode_ends, policy.obs_horizon, policy.horizon,
                         pad_after=cfg.pad_after)
-    act_w = windows.actions[windows.act_index].numpy()
-    columns = policy.config.relative_to_obs
-    policy.fit_normalizers_to_references(
-        obs, actions, None if columns is None else windows.references(columns), act_w,
-        cfg.obs_min_span)
+    if cfg.init_from is not None:
+        _init_from(policy, cfg.init_from)
+    else:
+        act_w = windows.actions[windows.act_index].numpy()
+        columns = policy.config.relative_to_obs
+        policy.fit_normalizers_to_references(
+            obs, actions, None if columns is None else windows.references(columns), act_w,
+            cfg.obs_min_span)
     train_eps, val_eps = split_episodes(len(episode_ends), cfg.val_fraction, cfg.seed)
     is_train = torch.from_numpy(np.isin(windows.episode, train_eps))
     train = _NormalizedWindows(windows, torch.nonzero(is_train)[:, 0], policy)
@@ -333,8 +337,6 @@ def train_bc(policy: TorchChunkingPolicy, obs: np.ndarray | ImageObsStore, actio
     # dozen image windows (whose activations would otherwise take gigabytes).
     val_batch = max(1, min(1024, (1 << 22) // (policy.obs_horizon * policy.config.obs_dim)))
 
-    if cfg.init_from is not None:
-        _init_from(policy, cfg.init_from)
     optimizer = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     ema = copy.deepcopy(policy) if cfg.ema_decay is not None else policy
     generator = torch.Generator().manual_seed(cfg.seed)
