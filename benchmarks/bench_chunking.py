@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/bench_chunking.py [--archs mlp cvae] [--threads 1]
     .venv/bin/python benchmarks/bench_chunking.py --archs --checkpoints peg-insertion-diffusion
     .venv/bin/python benchmarks/bench_chunking.py --archs --image-zarr .../pusht_cchi_v7_replay.zarr
+    .venv/bin/python benchmarks/bench_chunking.py --archs --checkpoints pusht-image-diffusion
 
 Each architecture uses its default (paper) config on PushT keypoints (obs 20, c = 2); the
 diffusion policy is timed once per DDIM step count (``--diffusion-steps``). The latency is the
@@ -15,6 +16,10 @@ With ``--image-zarr`` (default ``$TAS_SB3_PUSHT_ZARR``) the image MLP (default c
 the peak RSS of a fresh process that streams the 25,650 frames into uint8 and trains
 ``--image-bc-steps`` steps at ``--image-batch`` against the 4 GB goal (the float32 images alone
 would be 2.8 GB).
+
+With ``--checkpoints``, shipped bases are timed with their own configs; for a stochastic one,
+also drawing ``--samples`` chunks for each of ``--sample-batch`` histories (what BID does at
+every decision), one ``sample_chunks`` call against ``predict_chunk`` of the repeated histories.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ from tas_sb3.chunking import (
     MLPConfig,
     MLPPolicy,
     load_chunking_policy,
+    sample_chunks,
 )
 from tas_sb3.data import PUSHT_IMAGE_LAYOUT
 from tas_sb3.tasks import PUSHT_ZARR_ENV
@@ -108,16 +114,36 @@ def image_bc(zarr: str, steps: int, batch: int, threads: int) -> dict:
             "goal_mb": 4096, "under_goal": result["peak_rss_mb"] < 4096}
 
 
-def latency_ms(policy, batch: int, repeats: int, high: float = 512.0) -> float:
-    shape = (batch, policy.obs_horizon, *policy.config.obs_shape)
-    obs = np.random.default_rng(0).uniform(0, high, size=shape)
-    policy.predict_chunk(obs)  # warm-up
+def median_ms(fn, repeats: int) -> float:
+    """Median wall time of ``fn()`` over ``repeats`` calls, after one warm-up call."""
+    fn()
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
-        policy.predict_chunk(obs)
+        fn()
         times.append(time.perf_counter() - start)
     return 1e3 * statistics.median(times)
+
+
+def random_histories(policy, batch: int, high: float) -> np.ndarray:
+    shape = (batch, policy.obs_horizon, *policy.config.obs_shape)
+    return np.random.default_rng(0).uniform(0, high, size=shape)
+
+
+def latency_ms(policy, batch: int, repeats: int, high: float = 512.0) -> float:
+    obs = random_histories(policy, batch, high)
+    return median_ms(lambda: policy.predict_chunk(obs), repeats)
+
+
+def samples_ms(policy, batch: int, n: int, repeats: int, high: float) -> dict:
+    """``n`` chunks per history for ``batch`` histories (BID's draw), side by side: one
+    ``sample_chunks`` call (features once per history) against ``predict_chunk`` of the histories
+    repeated ``n`` times (what a policy without ``predict_chunks`` gets)."""
+    obs = random_histories(policy, batch, high)
+    once = median_ms(lambda: sample_chunks(policy, obs, n), repeats)
+    repeated = median_ms(lambda: policy.predict_chunk(np.repeat(obs, n, axis=0)), repeats)
+    return {f"samples{n}_b{batch}_ms": round(once, 1),
+            f"repeated{n}_b{batch}_ms": round(repeated, 1), "speedup": round(repeated / once, 2)}
 
 
 def main() -> None:
@@ -135,6 +161,11 @@ def main() -> None:
     parser.add_argument("--checkpoints", nargs="*", default=[],
                         help="also time these shipped bases, at batch 1, 64 (a TAS run's envs) "
                              "and 256, with their own configs")
+    parser.add_argument("--samples", type=int, default=20,
+                        help="with --checkpoints: for stochastic ones, also time drawing this "
+                             "many chunks per history (BID's N; 0: skip)")
+    parser.add_argument("--sample-batch", type=int, default=50,
+                        help="histories per draw of --samples (the evaluations' 50 envs)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     for name in args.checkpoints:
@@ -142,6 +173,10 @@ def main() -> None:
         print(json.dumps({"checkpoint": name, "arch": policy.arch, **{
             f"latency_b{b}_ms": round(latency_ms(policy, b, args.repeats, high=0.1), 3)
             for b in (1, 64, 256)}}), flush=True)
+        if policy.is_stochastic and args.samples:
+            print(json.dumps({"checkpoint": name, **samples_ms(
+                policy, args.sample_batch, args.samples, max(1, args.repeats // 10), 0.1)}),
+                flush=True)
     if args.image_zarr:
         config = MLPConfig(obs_shape=(PUSHT_IMAGE_LAYOUT.size,),
                            image_shape=PUSHT_IMAGE_LAYOUT.image_shape)

@@ -1,5 +1,6 @@
 """Chunking policies: the protocol, our architectures, checkpoints and input validation."""
 
+import dataclasses
 import json
 import runpy
 from pathlib import Path
@@ -22,6 +23,7 @@ from tas_sb3.chunking import (
     available_checkpoints,
     check_chunk,
     check_chunking_policy,
+    sample_chunks,
 )
 from tas_sb3.chunking.bc import BCConfig, train_bc
 from tas_sb3.executors import OpenLoopExecutor
@@ -92,6 +94,58 @@ def test_predict_chunk_contract(arch):
     if not policy.is_stochastic:
         np.testing.assert_array_equal(chunk, torch_chunk)
     assert policy.training  # predict_chunk restores the mode it found
+
+
+@pytest.mark.parametrize("arch, relative", [("cvae", None), ("vqbet", None),
+                                             ("diffusion", None), ("diffusion", (0, 1))])
+def test_predict_chunks_draws_what_predict_chunk_draws_on_repeated_histories(arch, relative):
+    torch.manual_seed(0)
+    config = dataclasses.replace(SMALL[arch], relative_to_obs=relative)
+    policy = ARCHITECTURES[arch](config, MinMaxNormalizer(np.zeros(OBS_DIM), np.full(OBS_DIM, 10)),
+                                 MinMaxNormalizer(np.zeros(ACTION_DIM), np.full(ACTION_DIM, 512)))
+    history = np.random.default_rng(1).uniform(0, 10, size=(3, 2, OBS_DIM))
+    torch.manual_seed(5)
+    chunks = policy.predict_chunks(history, 4)
+    torch.manual_seed(5)
+    expected = policy.predict_chunk(np.repeat(history, 4, axis=0))
+    assert chunks.shape == (3, 4, 8, ACTION_DIM) and chunks.dtype == np.float32
+    np.testing.assert_allclose(chunks.reshape(expected.shape), expected, rtol=0, atol=1e-4)
+    torch.manual_seed(5)
+    np.testing.assert_array_equal(sample_chunks(policy, torch.as_tensor(history), 4), chunks)
+    if arch == "diffusion":  # independent draws, not one draw copied
+        assert np.abs(chunks[:, 0] - chunks[:, 1]).max() > 1.0
+    with pytest.raises(ValueError, match="positive int"):
+        policy.predict_chunks(history, 0)
+
+
+def test_sample_chunks_repeats_each_history_for_a_policy_of_ones_own():
+    class Numbered:
+        """Row ``r`` of a call gets the chunk ``obs + r / 10`` at every position."""
+
+        obs_horizon, horizon, action_dim, is_stochastic = 1, 3, 1, True
+
+        def __init__(self):
+            self.batches: list[int] = []
+
+        def predict_chunk(self, obs_history):
+            self.batches.append(len(obs_history))
+            rows = obs_history[:, -1, :1] + np.arange(len(obs_history))[:, None] / 10
+            return np.repeat(rows[:, None, :], self.horizon, axis=1)
+
+    history = np.array([[[5.0]], [[7.0]]])
+    policy = Numbered()
+    chunks = sample_chunks(policy, history, 3)
+    assert policy.batches == [6] and chunks.shape == (2, 3, 3, 1)
+    np.testing.assert_allclose(chunks[..., 0, 0], [[5.0, 5.1, 5.2], [7.3, 7.4, 7.5]])
+    with pytest.raises(ValueError, match="positive int"):
+        sample_chunks(Numbered(), history, 0)
+
+    class WrongShape(Numbered):
+        def predict_chunks(self, obs_history, n):
+            return np.zeros((len(obs_history) * n, self.horizon, 1))
+
+    with pytest.raises(ValueError, match=r"predict_chunks returned shape \(6, 3, 1\)"):
+        sample_chunks(WrongShape(), history, 3)
 
 
 def test_relative_actions_round_trip(tmp_path):

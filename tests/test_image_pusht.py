@@ -159,6 +159,18 @@ def test_predict_chunk_and_encode_runs_the_cnn_once():
     assert calls[0] == 3
 
 
+def test_predict_chunks_encodes_each_history_once():
+    policy = tiny_policy(obs_horizon=2).eval()
+    obs = rendered_frames(6, seed=2)[0].take(np.arange(6).reshape(3, 2))
+    frames: list[int] = []
+    policy.image_encoder.register_forward_hook(lambda _, inputs, __: frames.append(len(inputs[0])))
+    chunks = policy.predict_chunks(obs, 5)
+    assert frames == [6]  # 3 histories of 2 frames, not 15 of 2
+    expected = policy.predict_chunk(np.repeat(obs, 5, axis=0))
+    assert frames == [6, 30]
+    np.testing.assert_allclose(chunks.reshape(expected.shape), expected, rtol=0, atol=1e-3)
+
+
 def test_image_config_is_validated():
     with pytest.raises(ValueError, match="crop_size"):
         MLPConfig(**{**TINY, "crop_size": 97})

@@ -6,6 +6,7 @@ from tas_sb3.chunking.base import (
     as_numpy,
     check_chunk,
     check_chunking_policy,
+    sample_chunks,
 )
 from tas_sb3.chunking.cvae import CVAEConfig, CVAEPolicy
 from tas_sb3.chunking.diffusion import DiffusionConfig, DiffusionPolicy
@@ -38,4 +39,5 @@ __all__ = [
     "check_chunk",
     "check_chunking_policy",
     "load_chunking_policy",
+    "sample_chunks",
 ]

@@ -17,7 +17,10 @@ Optional members: ``action_normalizer`` (a :class:`MinMaxNormalizer`; TAS then m
 candidates and coherence in its normalized units), ``encode(obs_history) -> [B, F]`` features
 (TAS then gives the selector those instead of raw observations, e.g. for images) and, with
 ``encode``, ``predict_chunk_and_encode(obs_history) -> (chunk, features)`` (both in one pass;
-TAS uses it when present, so that an image encoder runs once per step).
+TAS uses it when present, so that an image encoder runs once per step), and
+``predict_chunks(obs_history, n) -> [B, n, l, action_dim]``, ``n`` draws per history for the
+callers that need many (:func:`sample_chunks`: BID, synchronous TAS), e.g. with an image
+encoder run once per history instead of ``n`` times.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ __all__ = [
     "check_action_space",
     "check_chunk",
     "check_chunking_policy",
+    "sample_chunks",
 ]
 
 
@@ -123,6 +127,29 @@ def check_chunk(chunk: Any, batch: int, horizon: int, action_dim: int) -> np.nda
     if not np.all(np.isfinite(chunk)):
         raise ValueError("predict_chunk returned NaN or infinite actions")
     return chunk.astype(np.float32, copy=False)
+
+
+def sample_chunks(policy: ChunkingPolicy, obs_history: Any, n: int) -> np.ndarray:
+    """``n`` chunks for each history, ``[B, n, l, action_dim]``, checked as :func:`check_chunk`.
+
+    The policy's own ``predict_chunks(obs_history, n)`` when it has one (ours: the observation
+    encoder runs once per history), otherwise one ``predict_chunk`` call on every history
+    repeated ``n`` times. Either way one batched call, under ``torch.inference_mode()``.
+    """
+    if not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"n must be a positive int, got {n!r}")
+    obs_history = as_numpy(obs_history)
+    batch, shape = len(obs_history), (policy.horizon, policy.action_dim)
+    with torch.inference_mode():
+        if hasattr(policy, "predict_chunks"):
+            chunks = as_numpy(policy.predict_chunks(obs_history, n))
+            if chunks.shape != (batch, n, *shape):
+                raise ValueError(f"predict_chunks returned shape {chunks.shape}, expected "
+                                 f"{(batch, n, *shape)} ([batch, n, horizon, action_dim])")
+            chunks = chunks.reshape(batch * n, *shape)
+        else:
+            chunks = policy.predict_chunk(np.repeat(obs_history, n, axis=0))
+    return check_chunk(chunks, batch * n, *shape).reshape(batch, n, *shape)
 
 
 def check_chunking_policy(policy: Any) -> None:

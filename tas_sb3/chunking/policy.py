@@ -296,6 +296,31 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
         return check_chunk(self.unnormalize_chunk(obs, chunk_n), obs.shape[0], self.horizon,
                            self.action_dim)
 
+    def predict_chunks(self, obs_history: Any, n: int) -> np.ndarray:
+        """``n`` chunks per history, ``[B, n, l, action_dim]``: :meth:`predict_chunk` of each
+        history repeated ``n`` times (the same draws under the same torch seed), with
+        :meth:`features` computed once per history, so that an image encoder runs ``B`` times,
+        not ``B · n`` (see :func:`~tas_sb3.chunking.sample_chunks`)."""
+        if not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"n must be a positive int, got {n!r}")
+        obs = self._check_obs(as_numpy(obs_history))
+
+        def sample_n(obs_n: torch.Tensor) -> torch.Tensor:
+            repeated = obs_n.repeat_interleave(n, dim=0)
+            self._pinned = (repeated, self.features(obs_n).repeat_interleave(n, dim=0))
+            try:
+                return self.sample(repeated)
+            finally:
+                self._pinned = None
+
+        chunk_n = self._run_frozen(sample_n, obs)
+        reference = None
+        if self.offset_normalizer is not None:
+            reference = np.repeat(self._reference(obs), n, axis=0)
+        chunk = check_chunk(self._unnormalize(chunk_n, reference), len(obs) * n, self.horizon,
+                            self.action_dim)
+        return chunk.reshape(len(obs), n, self.horizon, self.action_dim)
+
     def run_frozen(self, fn: Callable[[torch.Tensor], torch.Tensor],
                    obs_history: Any) -> np.ndarray:
         """``fn`` of the normalized ``[B, c, *obs_shape]`` observations, run as
@@ -330,9 +355,15 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
 
     def unnormalize_chunk(self, obs_history: np.ndarray, chunk_n: np.ndarray) -> np.ndarray:
         """The network's output -> env-unit chunks ``[B, l, A]``, given raw histories."""
+        reference = None if self.offset_normalizer is None else self._reference(obs_history)
+        return self._unnormalize(chunk_n, reference)
+
+    def _unnormalize(self, chunk_n: np.ndarray, reference: np.ndarray | None) -> np.ndarray:
+        """:meth:`unnormalize_chunk` given the histories' :meth:`_reference` (``None``
+        without ``relative_to_obs``)."""
         if self.offset_normalizer is None:
             return self.action_normalizer.unnormalize(chunk_n)
-        return self.offset_normalizer.unnormalize(chunk_n) + self._reference(obs_history)
+        return self.offset_normalizer.unnormalize(chunk_n) + reference
 
     def fit_normalizers(self, obs: np.ndarray, actions: np.ndarray, obs_windows: np.ndarray,
                         action_windows: np.ndarray, obs_min_span: float = 0.0) -> None:

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tas_sb3.chunking.base import ChunkingPolicy
+from tas_sb3.chunking.base import ChunkingPolicy, sample_chunks
 from tas_sb3.executors.vanilla import OpenLoopExecutor
 
 __all__ = ["BIDExecutor", "BIDScores", "bid_scores"]
@@ -134,18 +134,12 @@ class BIDExecutor(OpenLoopExecutor):
         super().reset(n_envs)
         self.has_prior = np.zeros(n_envs, dtype=bool)
 
-    def _sample(self, policy: ChunkingPolicy, histories: np.ndarray) -> np.ndarray:
-        batch, n = len(histories), self.n_samples
-        repeated = np.repeat(histories, n, axis=0)
-        chunks = policy.predict_chunk(repeated)
-        return np.asarray(chunks, dtype=np.float32).reshape(batch, n, policy.horizon, -1)
-
     def _normalized(self, x: np.ndarray) -> np.ndarray:
         return x if self.normalizer is None else self.normalizer.normalize(x)
 
     def plan(self, histories: np.ndarray, envs: np.ndarray, start: np.ndarray) -> np.ndarray:
-        strong = self._sample(self.policy, histories)
-        weak = self._sample(self.weak_policy, histories)
+        strong = sample_chunks(self.policy, histories, self.n_samples)
+        weak = sample_chunks(self.weak_policy, histories, self.n_samples)
         executed = self.position[envs]
         h = self.policy.horizon - self.n_action_steps
         prior = None

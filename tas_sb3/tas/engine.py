@@ -17,6 +17,7 @@ from tas_sb3.chunking.base import (
     check_action_space,
     check_chunk,
     check_chunking_policy,
+    sample_chunks,
 )
 from tas_sb3.tas.cache import PATTERN_NAMES, CandidateCache, Selection, SyncCandidateCache
 
@@ -179,11 +180,7 @@ class TASEngine:
             need[:self.n_envs] = self.cache.needs_block()
             chunks = np.zeros((len(histories), self.k, horizon, a), dtype=np.float32)
             if need.any():
-                repeated = np.repeat(histories[need], self.k, axis=0)
-                with torch.inference_mode():
-                    samples = self.base.predict_chunk(repeated)
-                chunks[need] = check_chunk(samples, len(repeated), horizon, a).reshape(
-                    -1, self.k, horizon, a)
+                chunks[need] = sample_chunks(self.base, histories[need], self.k)
         features = None if self._encode is None else self._encode_batch(histories)
         return chunks, features
 
