@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import runpy
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -311,6 +312,22 @@ def test_shipped_checkpoints_load_by_name(name):
     assert policy.metadata["eval"]["open-loop"]["n_episodes"] >= 500
     chunk = policy.predict_chunk(np.full((3, policy.obs_horizon, 20), 256.0))
     assert chunk.shape == (3, policy.horizon, 2) and policy.horizon in (8, 32)
+
+
+def test_shipped_weak_policies_are_early_checkpoints_of_the_same_network():
+    # BID's default weak policy (tas-sb3 eval reads metadata["weak"]): a shipped checkpoint of
+    # the same architecture and config, from far earlier in training.
+    root = resources.files("tas_sb3") / "assets" / "checkpoints"
+    configs = {name: json.loads((root / name / "config.json").read_text())
+               for name in available_checkpoints()}
+    strong = {name: c for name, c in configs.items() if "weak" in c["metadata"]}
+    assert {"pusht-keypoints-diffusion", "pusht-image-diffusion",
+            "pusht-image-diffusion-16k"} <= set(strong)
+    for name, config in strong.items():
+        weak = configs[config["metadata"]["weak"]]
+        assert (weak["arch"], weak["config"]) == (config["arch"], config["config"]), name
+        steps = config["metadata"].get("total_steps", config["metadata"]["step"])
+        assert weak["metadata"]["step"] <= steps / 4, name
 
 
 def test_normalizer_min_span_widens_only_nearly_constant_dimensions():
