@@ -281,11 +281,13 @@ def test_env_renders_the_recorded_images():
         np.testing.assert_array_equal(obs, PUSHT_IMAGE_LAYOUT.join(image, state[:2]))
 
 
-def test_shipped_image_diffusion_reads_the_held_out_demonstrations():
-    policy = load_chunking_policy("pusht-image-diffusion")
+@pytest.mark.parametrize(("name", "horizon"), [("pusht-image-diffusion", 32),
+                                               ("pusht-image-vqbet", 8)])
+def test_shipped_image_bases_read_the_held_out_demonstrations(name, horizon):
+    policy = load_chunking_policy(name)
     assert policy.metadata["task"] == "pusht-image" and policy.is_stochastic
     assert policy.metadata["eval"]["open-loop"]["n_episodes"] >= 500
-    assert policy.horizon == 32 and policy.obs_horizon == 2
+    assert policy.horizon == horizon and policy.obs_horizon == 2
     if not ZARR.exists():
         pytest.skip(f"{ZARR} not present")
     # Four steps of each episode held out of its training, with the step before as history.
