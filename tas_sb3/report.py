@@ -220,7 +220,9 @@ def _table(title: str, cells: Sequence[dict[str, Any]], paper: dict[str, Any]) -
     commands = list(dict.fromkeys(c["eval_command"] for c in cells if c.get("eval_command")))
     trains = list(dict.fromkeys(c["training"]["command"][0] for c in cells
                                 if c.get("training") and c["training"]["command"]))
-    lines += [f"- evaluated by `{cmd}`" for cmd in commands]
+    # A resumed evaluation (``tas-sb3 eval --resume``) records one command per part.
+    lines += ["- evaluated by " + ", extended by ".join(f"`{part}`" for part in cmd.splitlines())
+              for cmd in commands]
     lines += [f"- trained by `{cmd}`" for cmd in trains]
     lines.append("")
     return lines

@@ -68,6 +68,37 @@ def test_eval_runs_the_selector_over_the_given_base(tmp_path):
         main([*args, "--policy", str(tmp_path / "units")])
 
 
+def test_eval_resume_plays_only_the_next_seeds_and_matches_one_run(tmp_path):
+    base = ["eval", "--policy", "pusht-keypoints-mlp", "--n-envs", "2", "--seed", "5"]
+    whole, parts = tmp_path / "whole", tmp_path / "parts"
+    assert main([*base, "--executors", "open-loop", "--episodes", "4", "--out", str(whole)]) == 0
+    assert main([*base, "--executors", "open-loop", "closed-loop", "--episodes", "2",
+                 "--out", str(parts)]) == 0
+    assert main([*base, "--executors", "open-loop", "--episodes", "4", "--out", str(parts),
+                 "--threads", "2", "--resume"]) == 0
+
+    def episodes(folder):
+        return json.loads((folder / "open-loop" / "episodes.json").read_text())
+
+    # The deterministic base plays seeds 5..8 alike in one run or in two parts.
+    assert [e["seed"] for e in episodes(parts)] == [5, 6, 7, 8]
+    assert episodes(parts) == episodes(whole)
+    summaries = {s["name"]: s for s in json.loads((parts / "summary.json").read_text())}
+    assert summaries["open-loop"]["n_episodes"] == 4 and summaries["open-loop"]["base_seed"] == 5
+    assert summaries["closed-loop"]["n_episodes"] == 2    # not re-run, kept
+    lines = (parts / "command.txt").read_text().splitlines()
+    assert len(lines) == 2 and "--episodes 2" in lines[0] and "--resume" in lines[1]
+    # Other settings, fewer episodes than played, or nothing to extend: refused, nothing lost.
+    with pytest.raises(SystemExit, match="--n-action-steps 8 -> 4"):
+        main([*base, "--episodes", "6", "--n-action-steps", "4", "--out", str(parts),
+              "--resume"])
+    with pytest.raises(SystemExit, match="already holds 4 episodes"):
+        main([*base, "--episodes", "3", "--out", str(parts), "--resume"])
+    with pytest.raises(SystemExit, match="nothing to extend"):
+        main([*base, "--episodes", "3", "--out", str(tmp_path / "none"), "--resume"])
+    assert episodes(parts) == episodes(whole)
+
+
 def test_eval_bid_uses_the_recorded_weak_checkpoint_and_refuses_the_mlp(tmp_path):
     out = tmp_path / "bid"
     assert main(["eval", "--policy", "pusht-keypoints-cvae", "--executors", "bid-o", "bid-c",

@@ -51,6 +51,15 @@ def test_collect_reads_an_evaluation_and_a_training_run(tmp_path):
     manifest.write_text(json.dumps(entries))
     kept = collect(manifest, tmp_path / "cells.json")
     assert kept[0]["note"] == "re-described" and kept[0]["summary"] == cells[0]["summary"]
+    # A resumed evaluation's parts are all named, in order.
+    (ev / "command.txt").write_text("tas-sb3 eval --episodes 2\ntas-sb3 eval --episodes 4 "
+                                    "--resume\n")
+    entries[0]["eval"] = str(ev)
+    manifest.write_text(json.dumps(entries))
+    collect(manifest, tmp_path / "cells.json")
+    text = render(tmp_path / "cells.json", tmp_path / "r.md", tmp_path / "fig")
+    assert ("- evaluated by `tas-sb3 eval --episodes 2`, extended by `tas-sb3 eval --episodes 4 "
+            "--resume`") in text
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps([{"table": "pusht", "col": "MLP", "row": "EMA",
                                 "eval": str(tmp_path / "nowhere"), "executor": "ema"}]))

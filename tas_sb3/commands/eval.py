@@ -16,6 +16,17 @@ the same episodes (seeds ``--seed`` …) through the one evaluation runner.
 Prints the paper's layout (SR with its 95% Wilson interval, MS = mean max coverage, speed,
 acceleration) and, with ``--out``, writes ``summary.md``, ``summary.json``, ``summary.csv`` and a
 per-episode log per executor (``<executor>/episodes.json``, ``.csv``).
+
+``--resume`` extends the evaluation in ``--out`` to ``--episodes``: each executor keeps the
+episodes it already played there and plays only the next seeds, so a long evaluation (BID-C
+over images takes about 30 min per 100 episodes on two cores) can run in parts::
+
+    tas-sb3 eval --policy pusht-image-diffusion --env pusht-image --executors bid-c \\
+        --episodes 100 --seed 300000 --out runs/eval/bidc
+    tas-sb3 eval ... --episodes 300 --out runs/eval/bidc --resume    # seeds 300100..300299
+
+The settings must be those of the folder's last command (``--episodes``, ``--n-envs``,
+``--threads`` and the executors aside).
 """
 
 from __future__ import annotations
@@ -61,7 +72,55 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=100_000, help="seed of episode 0")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     p.add_argument("--out", type=Path, default=None, help="folder for the results")
+    p.add_argument("--resume", action="store_true",
+                   help="extend the evaluation in --out to --episodes (its seeds kept)")
     p.set_defaults(func=run)
+
+
+# Flags a resumed evaluation may change: how many episodes, how they are batched, which
+# executors run (each keeps its own episodes).
+_RESUMABLE = {"episodes", "n_envs", "threads", "executors", "resume", "out", "command", "func"}
+
+
+def check_resumable(args: argparse.Namespace) -> None:
+    """``--resume``: refuse an ``--out`` whose last command evaluated other settings."""
+    import shlex
+
+    from tas_sb3.cli import build_parser
+
+    if args.out is None:
+        raise SystemExit("--resume extends the evaluation in --out: pass --out")
+    record = args.out / "command.txt"
+    if not record.is_file():
+        raise SystemExit(f"--resume: {record} does not exist (nothing to extend)")
+    last = record.read_text().strip().splitlines()[-1]
+    before = vars(build_parser().parse_args(shlex.split(last)[1:]))
+    changed = [f"--{key.replace('_', '-')} {before.get(key)!r} -> {value!r}"
+               for key, value in vars(args).items()
+               if key not in _RESUMABLE and before.get(key) != value]
+    if changed:
+        raise SystemExit(f"--resume: {args.out} was evaluated with other settings ("
+                         + "; ".join(changed) + "); resume with the same ones, or use a new "
+                         "--out")
+
+
+def played_before(folder: Path, args: argparse.Namespace) -> Any:
+    """``--resume``: the episodes already played in an executor's ``folder`` (an ``EvalResult``), or
+    ``None``; refuses a log that does not start at ``--seed`` or holds more than
+    ``--episodes``."""
+    from tas_sb3.evaluation import EvalResult
+
+    if not (folder / "episodes.json").is_file():
+        return None
+    before = EvalResult.load(folder)
+    seeds = [e.seed for e in before.episodes]
+    if before.base_seed != args.seed or seeds != list(range(args.seed, args.seed + len(seeds))):
+        raise SystemExit(f"--resume: {folder} holds seeds {seeds[0]}..{seeds[-1]} from "
+                         f"{before.base_seed}, not consecutive seeds from --seed {args.seed}")
+    if before.n_episodes > args.episodes:
+        raise SystemExit(f"--resume: {folder} already holds {before.n_episodes} episodes, "
+                         f"more than --episodes {args.episodes}")
+    return before
 
 
 def check_same_action_units(trained_on: Any, base: Any, trained_spec: str, spec: str) -> None:
@@ -137,6 +196,8 @@ def run(args: argparse.Namespace) -> int:
     from tas_sb3.tasks import get_task
 
     torch.set_num_threads(args.threads)
+    if args.resume:
+        check_resumable(args)
     agent = None
     if {"tas", "tas-sample"} & set(args.executors):
         if args.selector is None:
@@ -180,8 +241,14 @@ def run(args: argparse.Namespace) -> int:
                                          bid_samples=args.bid_samples)
             except ValueError as err:
                 raise SystemExit(f"{name}: {err}") from None
-        result = evaluate(executor, task.make_env, args.episodes, n_envs=args.n_envs,
-                          base_seed=args.seed, name=name)
+        before = played_before(args.out / name, args) if args.resume else None
+        done = 0 if before is None else before.n_episodes
+        if done < args.episodes:
+            result = evaluate(executor, task.make_env, args.episodes - done, n_envs=args.n_envs,
+                              base_seed=args.seed + done, name=name)
+            result = result if before is None else before.followed_by(result)
+        else:
+            result = before
         summaries.append(result.summary())
         if args.out is not None:
             result.save(args.out / name)
@@ -197,9 +264,17 @@ def run(args: argparse.Namespace) -> int:
     console.print(table)
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
+        if args.resume:
+            # Executors of the folder that this command did not run keep their summaries.
+            ran = {s["name"] for s in summaries}
+            kept = [s for s in json.loads((args.out / "summary.json").read_text())
+                    if s["name"] not in ran]
+            summaries = kept + summaries
         (args.out / "summary.json").write_text(json.dumps(summaries, indent=2) + "\n")
         (args.out / "summary.md").write_text(markdown_table(title, summaries))
-        (args.out / "command.txt").write_text(command_line("eval", args) + "\n")
+        # A resumed evaluation keeps the commands it extends, one per line.
+        earlier = (args.out / "command.txt").read_text() if args.resume else ""
+        (args.out / "command.txt").write_text(earlier + command_line("eval", args) + "\n")
         with (args.out / "summary.csv").open("w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=list(summaries[0]))
             writer.writeheader()

@@ -25,7 +25,7 @@ import math
 import platform
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -145,6 +145,27 @@ class EvalResult:
         if self.environment:
             out["environment"] = self.environment
         return out
+
+    def followed_by(self, more: EvalResult) -> EvalResult:
+        """These episodes, then ``more``: the episodes that come next (its episode 0 has seed
+        ``base_seed + n_episodes``), renumbered; the wall times add up."""
+        if self.base_seed is None or more.base_seed != self.base_seed + self.n_episodes:
+            raise ValueError(f"{more.name}: the next episodes start at seed "
+                             f"{more.base_seed}, not at {self.base_seed} + {self.n_episodes}")
+        shifted = [replace(e, episode=e.episode + self.n_episodes) for e in more.episodes]
+        return EvalResult(self.name, [*self.episodes, *shifted],
+                          self.wall_time_s + more.wall_time_s, self.base_seed,
+                          more.environment or self.environment)
+
+    @classmethod
+    def load(cls, folder: str | Path) -> EvalResult:
+        """Read back what :meth:`save` wrote to ``folder``."""
+        folder = Path(folder)
+        summary = json.loads((folder / "summary.json").read_text())
+        rows = json.loads((folder / "episodes.json").read_text())
+        return cls(summary["name"], [EpisodeRecord(**row) for row in rows],
+                   summary.get("wall_time_s", math.nan), summary.get("base_seed"),
+                   summary.get("environment", {}))
 
     def save(self, folder: str | Path) -> Path:
         """``episodes.json`` (per-episode log), ``episodes.csv`` and ``summary.json``."""
