@@ -14,6 +14,9 @@ episodes: the seeds only one of them solves and the exact McNemar test on those 
 a paired test that is sharper than comparing the two success intervals when both ran the same
 seeds.
 
+``--common-seeds`` compares evaluations of different lengths on the seeds they all ran (e.g. a
+500-episode one against the first 200 of the same seeds).
+
 ``--pusht-start`` adds, for PushT, success and stalls by how far the T starts from the goal's
 orientation (each seed's first state, from a reset of ``tas_sb3/PushT-v0``).
 """
@@ -78,11 +81,22 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("evals", type=Path, nargs="+", help="evaluation output folders")
     parser.add_argument("--pusht-start", action="store_true",
                         help="success and stalls by the T's starting angle error (PushT)")
+    parser.add_argument("--common-seeds", action="store_true",
+                        help="keep only the seeds that every evaluation ran")
     args = parser.parse_args(argv)
     runs = {str(folder): failures(folder) for folder in args.evals}
     seeds = [set(episodes) for episodes, _ in runs.values()]
+    if args.common_seeds:
+        common = set.intersection(*seeds)
+        if not common:
+            raise SystemExit("the evaluations have no seed in common")
+        runs = {name: ({s: e for s, e in episodes.items() if s in common}, failed & common)
+                for name, (episodes, failed) in runs.items()}
+        seeds = [common] * len(runs)
+        print(f"on the {len(common)} seeds they all ran ({min(common)}..{max(common)})")
     if any(s != seeds[0] for s in seeds):
-        raise SystemExit("the evaluations ran different seeds: overlaps would mean nothing")
+        raise SystemExit("the evaluations ran different seeds: overlaps would mean nothing "
+                         "(--common-seeds compares them on the seeds they share)")
     n = len(seeds[0])
     for name, (episodes, failed) in runs.items():
         length = statistics.mean(episodes[s]["length"] for s in failed) if failed else 0.0

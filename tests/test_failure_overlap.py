@@ -52,6 +52,16 @@ def test_refuses_evaluations_of_different_seeds(tmp_path):
         _script().main([str(a), str(b)])
 
 
+def test_common_seeds_compares_on_the_seeds_both_ran(tmp_path, capsys):
+    a = _write(tmp_path / "a", [False, True])                 # seeds 100, 101
+    b = _write(tmp_path / "b", [True, False, False, False])   # seeds 100..103
+    _script().main([str(a), str(b), "--common-seeds"])
+    out = capsys.readouterr().out
+    assert "on the 2 seeds they all ran (100..101)" in out
+    assert f"{b}: 1 of 2 failed" in out                      # 102 and 103 left out
+    assert f"solved by {a} only: 1, by {b} only: 1" in out
+
+
 def test_failures_are_classed_by_how_far_they_got():
     script = _script()
     coverage = {1: 0.0, 2: 0.099, 3: 0.1, 4: 0.79, 5: 0.8, 6: 0.96}
