@@ -2,6 +2,7 @@
 architectures on images, streaming the zarr images as uint8, the ``pusht-image`` task and TAS on
 an image base."""
 
+import json
 from pathlib import Path
 
 import gymnasium as gym
@@ -235,6 +236,62 @@ def test_every_architecture_reads_images(arch, tmp_path):
     loaded = load_chunking_policy(trained.save(tmp_path / "saved"))
     torch.manual_seed(1)
     np.testing.assert_array_equal(loaded.predict_chunk(obs), chunks)
+
+
+def test_frozen_encoder_from_another_checkpoint(tmp_path):
+    """``encoder_from`` + ``freeze_encoder``: the CNN of a trained image policy is copied and
+    kept fixed, BC reads its precomputed features instead of running it, and what it validated
+    on is what the exported policy computes from the images."""
+    store, targets = rendered_frames(32)
+    quiet = Console(quiet=True)
+    source_cfg = BCConfig(steps=250, batch_size=32, lr=2e-3, warmup_steps=20, ema_decay=None,
+                          val_fraction=0.0, eval_every=250, checkpoint_every=250,
+                          early_step=250)
+    source = train_bc(tiny_policy(obs_horizon=1), store, targets, np.arange(1, 33), source_cfg,
+                      tmp_path / "source", console=quiet)
+    cfg = BCConfig(steps=300, batch_size=32, lr=2e-3, warmup_steps=20, ema_decay=None,
+                   val_fraction=0.25, eval_every=300, checkpoint_every=300, early_step=300,
+                   encoder_from=str(tmp_path / "source" / "policy"), freeze_encoder=True,
+                   frozen_crops=3)
+    head = tiny_policy(seed=1, obs_horizon=1, hidden_dims=(128, 128))
+    trained = train_bc(head, store, targets, np.arange(1, 33), cfg, tmp_path / "frozen",
+                       console=quiet)
+    for name, weight in source.image_encoder.state_dict().items():
+        torch.testing.assert_close(trained.image_encoder.state_dict()[name], weight,
+                                   rtol=0, atol=0)
+    train_eps = json_load(tmp_path / "frozen" / "run.json")["train_episodes"]
+    obs = store.take(np.arange(32)[:, None])
+    error = np.abs(trained.predict_chunk(obs[train_eps]) - targets[train_eps, None, :]).mean()
+    assert error / 200.0 < 0.1, error / 200.0   # the mean block position: ~0.25
+    # The logged validation MSE came from the cached centre-crop features; recompute it by
+    # running the exported policy on the held-out images.
+    val_eps = json_load(tmp_path / "frozen" / "run.json")["val_episodes"]
+    logged = json_load_lines(tmp_path / "frozen" / "log.jsonl")[-1]["val_mse"]
+    chunks = trained.predict_chunk(obs[val_eps])
+    normalize = trained.action_normalizer.normalize
+    recomputed = np.mean((normalize(chunks) - normalize(np.repeat(
+        targets[val_eps, None, :], 4, axis=1))) ** 2)
+    assert abs(recomputed - logged) < 1e-5 * max(1.0, logged), (recomputed, logged)
+
+    with pytest.raises(ValueError, match="freeze_encoder needs encoder_from"):
+        BCConfig(freeze_encoder=True)
+    with pytest.raises(ValueError, match="init_from already copies"):
+        BCConfig(init_from="a", encoder_from="b")
+    other = tiny_policy(obs_horizon=1, image_features=8)
+    with pytest.raises(ValueError, match=r"different CNN .*image_features"):
+        train_bc(other, store, targets, np.arange(1, 33), cfg, tmp_path / "bad", console=quiet)
+    bad = BCConfig(steps=1, encoder_from="pusht-keypoints-mlp")
+    with pytest.raises(ValueError, match="reads no images"):
+        train_bc(tiny_policy(obs_horizon=1), store, targets, np.arange(1, 33), bad,
+                 tmp_path / "bad2", console=quiet)
+
+
+def json_load(path: Path) -> dict:
+    return json.loads(path.read_text())
+
+
+def json_load_lines(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines()]
 
 
 def test_image_mlp_checkpoints_saved_before_the_shared_encoder_load(tmp_path):

@@ -27,6 +27,7 @@ The exported weights are the EMA of the trained ones when ``ema_decay`` is set.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import math
@@ -92,13 +93,25 @@ class BCConfig:
     weights and normalization bounds start the run, with a fresh optimizer and learning-rate
     schedule: continues a finished run or fine-tunes a shipped base. Keep its ``seed`` so that
     the same episodes stay held out. ``None``: random weights."""
+    encoder_from: str | None = None
+    """A checkpoint (shipped name or folder) of an image policy whose CNN, of the same shape,
+    starts this run's image encoder; the rest of the network starts at random. ``None``: the
+    CNN starts at random too."""
+    freeze_encoder: bool = False
+    """Keep the ``encoder_from`` CNN fixed. Its features are then computed once per
+    demonstration frame before training — the centre crop (validation, and what the policy
+    sees at test time) and ``frozen_crops`` random crops, one drawn per frame of a window —
+    and BC never runs the CNN: an image MLP trains as fast as a low-dim one."""
+    frozen_crops: int = 8
+    """Random crops per frame whose features a frozen encoder precomputes."""
     seed: int = 0
     """Seed of the split, initialization, batches and noise."""
     num_threads: int = 1
     """torch CPU threads (1 leaves cores to others)."""
 
     def __post_init__(self) -> None:
-        for name in ("steps", "batch_size", "eval_every", "checkpoint_every", "early_step"):
+        for name in ("steps", "batch_size", "eval_every", "checkpoint_every", "early_step",
+                     "frozen_crops"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"BCConfig.{name} must be a positive int, got {value!r}")
@@ -114,6 +127,16 @@ class BCConfig:
             raise ValueError(f"BCConfig.export must be 'last' or 'best_val', got {self.export!r}")
         if not 0.0 <= self.val_fraction < 1.0:
             raise ValueError(f"BCConfig.val_fraction must be in [0, 1), got {self.val_fraction}")
+        if self.encoder_from is not None and self.init_from is not None:
+            raise ValueError("BCConfig: init_from already copies the whole network; "
+                             "encoder_from copies only the image encoder: set one")
+        if self.freeze_encoder and self.encoder_from is None:
+            raise ValueError("BCConfig.freeze_encoder needs encoder_from: a CNN trained "
+                             "elsewhere to keep fixed")
+        if self.freeze_encoder and self.obs_noise > 0:
+            raise ValueError("BCConfig: obs_noise perturbs the images the CNN reads, which a "
+                             "frozen encoder does not read in training; its random crops are "
+                             "the augmentation")
 
 
 class BCWindows:
@@ -192,10 +215,89 @@ class _NormalizedWindows:
     def __len__(self) -> int:
         return len(self.rows)
 
-    def batch(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def batch(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, None]:
+        """``(obs, targets, None)``: no features pinned, the policy reads ``obs``."""
         obs, actions = (x.numpy() for x in self.windows.get(self.rows[index]))
         return (torch.from_numpy(self.policy.obs_normalizer.normalize(obs)),
-                torch.from_numpy(self.policy.normalize_chunk(obs, actions)))
+                torch.from_numpy(self.policy.normalize_chunk(obs, actions)), None)
+
+
+class _FrozenFeatureWindows:
+    """Windows ``rows`` as :class:`_NormalizedWindows` gives them, for a policy whose image
+    encoder is frozen: each frame's image features are looked up in ``table`` — ``[N, F]``
+    (one crop per frame) or ``[N, n, F]`` (``n`` crops, one drawn per frame of a window from
+    ``generator``) — and followed by the frames' normalized states, exactly as
+    :meth:`~tas_sb3.chunking.policy.TorchChunkingPolicy.features` lays them out. No image is
+    gathered: ``obs`` is an empty ``[B, c, 0]`` stand-in that the features are pinned to."""
+
+    def __init__(self, windows: BCWindows, rows: torch.Tensor, policy: TorchChunkingPolicy,
+                 table: torch.Tensor, states: torch.Tensor,
+                 generator: torch.Generator | None = None) -> None:
+        self.windows, self.rows, self.policy = windows, rows, policy
+        self.table, self.states, self.generator = table, states, generator
+        columns = policy.config.relative_to_obs
+        self.references = None if columns is None else windows.references(columns)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def batch(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(obs stand-in, targets, features)``."""
+        rows = self.rows[index]
+        frames = self.windows.obs_index[rows]                         # [B, c]
+        if self.table.ndim == 3:
+            crop = torch.randint(self.table.shape[1], frames.shape, generator=self.generator)
+            images = self.table[frames, crop]
+        else:
+            images = self.table[frames]
+        features = torch.cat([images.flatten(1), self.states[frames].flatten(1)], dim=1)
+        actions = self.windows.actions[self.windows.act_index[rows]].numpy()
+        if self.references is None:
+            targets = self.policy.action_normalizer.normalize(actions)
+        else:
+            targets = self.policy.offset_normalizer.normalize(
+                actions - self.references[rows.numpy()])
+        return torch.empty(len(rows), frames.shape[1], 0), torch.from_numpy(targets), features
+
+
+def _pinned(policy: TorchChunkingPolicy, obs: torch.Tensor,
+            features: torch.Tensor | None) -> contextlib.AbstractContextManager[None]:
+    """``policy.features(obs)`` is ``features`` within it, when there are features."""
+    if features is None:
+        return contextlib.nullcontext()
+    return policy.pinned_features(obs, features)
+
+
+@torch.no_grad()
+def _frame_features(policy: TorchChunkingPolicy, windows: BCWindows, n_crops: int, seed: int,
+                    console: Console) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The frozen encoder's features of every frame of ``windows``: ``centre [N, F]``,
+    ``crops [N, n_crops, F]`` (random crops from a generator seeded with ``seed``) and the
+    normalized states ``[N, S]``."""
+    encoder, layout = policy.image_encoder, policy.layout
+    if encoder is None or layout is None:
+        raise ValueError("BCConfig.freeze_encoder: this run's policy reads no images")
+    n = len(windows.obs)
+    generator = torch.Generator().manual_seed(seed)
+    centre = torch.empty(n, encoder.out.out_features)
+    crops = torch.empty(n, n_crops, encoder.out.out_features)
+    states = torch.empty(n, layout.state_dim)
+    start_time = time.perf_counter()
+    was_training = encoder.training
+    for start in range(0, n, 256):
+        rows = np.arange(start, min(n, start + 256))
+        raw = windows.obs.take(rows) if isinstance(windows.obs, ImageObsStore) \
+            else windows.obs[torch.from_numpy(rows)].numpy()
+        images, state = layout.split(torch.from_numpy(policy.obs_normalizer.normalize(raw)))
+        states[rows] = state
+        centre[rows] = encoder.eval()(images)
+        encoder.train()
+        for j in range(n_crops):
+            crops[rows, j] = encoder(images, generator)
+    encoder.train(was_training)
+    console.print(f"frozen encoder: features of {n} frames, the centre and {n_crops} random "
+                  f"crops each, in {time.perf_counter() - start_time:.0f} s")
+    return centre, crops, states
 
 
 def split_episodes(n_episodes: int, val_fraction: float, seed: int) -> tuple[np.ndarray, ...]:
@@ -215,7 +317,7 @@ def _lr_at(step: int, cfg: BCConfig) -> float:
 
 
 @torch.no_grad()
-def _validate(policy: TorchChunkingPolicy, windows: _NormalizedWindows,
+def _validate(policy: TorchChunkingPolicy, windows: _NormalizedWindows | _FrozenFeatureWindows,
               batch_size: int) -> dict[str, float]:
     """Mean loss terms and ``mse`` of the test-time prediction (``sample``) over all windows."""
     was_training = policy.training
@@ -224,9 +326,10 @@ def _validate(policy: TorchChunkingPolicy, windows: _NormalizedWindows,
     n = len(windows)
     for start in range(0, n, batch_size):
         index = torch.arange(start, min(start + batch_size, n))
-        obs, actions = windows.batch(index)
-        terms = {k: v.item() for k, v in policy.loss(obs, actions).items()}
-        terms["mse"] = torch.mean((policy.sample(obs) - actions) ** 2).item()
+        obs, actions, features = windows.batch(index)
+        with _pinned(policy, obs, features):
+            terms = {k: v.item() for k, v in policy.loss(obs, actions).items()}
+            terms["mse"] = torch.mean((policy.sample(obs) - actions) ** 2).item()
         for k, v in terms.items():
             sums[k] = sums.get(k, 0.0) + v * len(index)
     policy.train(was_training)
@@ -287,6 +390,27 @@ def _init_from(policy: TorchChunkingPolicy, spec: str) -> None:
     policy.offset_normalizer = start.offset_normalizer
 
 
+def _encoder_from(policy: TorchChunkingPolicy, spec: str) -> None:
+    """Copy the image encoder of checkpoint ``spec`` into ``policy``'s."""
+    if policy.image_encoder is None:
+        raise ValueError("BCConfig.encoder_from: this run's policy reads no images "
+                         "(image_shape is None)")
+    start = load_chunking_policy(spec)
+    if start.image_encoder is None:
+        raise ValueError(f"BCConfig.encoder_from: {spec!r} reads no images")
+    for field in ("image_shape", "crop_size"):
+        if getattr(start.config, field) != getattr(policy.config, field):
+            raise ValueError(f"BCConfig.encoder_from: {spec!r} has {field} "
+                             f"{getattr(start.config, field)!r}, this run's config "
+                             f"{getattr(policy.config, field)!r}")
+    theirs = start.image_encoder.state_dict()
+    mismatch = state_dict_mismatch(policy.image_encoder.state_dict(), theirs)
+    if mismatch:
+        raise ValueError(f"BCConfig.encoder_from: {spec!r} has a different CNN than this "
+                         f"run's config (encoder_channels, image_features): {mismatch}")
+    policy.image_encoder.load_state_dict(theirs)
+
+
 def _latest_checkpoint(out: Path) -> Path | None:
     found = sorted((out / "checkpoints").glob("step_*"), key=lambda p: int(p.name[5:]))
     found = [p for p in found if (p / "trainer_state.json").is_file()]
@@ -323,21 +447,24 @@ def train_bc(policy: TorchChunkingPolicy, obs: np.ndarray | ImageObsStore, actio
     if cfg.init_from is not None:
         _init_from(policy, cfg.init_from)
     else:
+        if cfg.encoder_from is not None:
+            _encoder_from(policy, cfg.encoder_from)
         act_w = windows.actions[windows.act_index].numpy()
         columns = policy.config.relative_to_obs
         policy.fit_normalizers_to_references(
             obs, actions, None if columns is None else windows.references(columns), act_w,
             cfg.obs_min_span)
+    if cfg.freeze_encoder:
+        policy.image_encoder.requires_grad_(False)
     train_eps, val_eps = split_episodes(len(episode_ends), cfg.val_fraction, cfg.seed)
     is_train = torch.from_numpy(np.isin(windows.episode, train_eps))
-    train = _NormalizedWindows(windows, torch.nonzero(is_train)[:, 0], policy)
-    val = _NormalizedWindows(windows, torch.nonzero(~is_train)[:, 0], policy) \
-        if len(val_eps) else None
+    train_rows, val_rows = torch.nonzero(is_train)[:, 0], torch.nonzero(~is_train)[:, 0]
     # Validation batches of at most ~4M observation entries: 1,024 low-dim windows, a few
     # dozen image windows (whose activations would otherwise take gigabytes).
     val_batch = max(1, min(1024, (1 << 22) // (policy.obs_horizon * policy.config.obs_dim)))
 
-    optimizer = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    optimizer = torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad],
+                                  lr=cfg.lr, weight_decay=cfg.weight_decay)
     ema = copy.deepcopy(policy) if cfg.ema_decay is not None else policy
     generator = torch.Generator().manual_seed(cfg.seed)
     step, best, elapsed_before, running = 0, {"step": -1, "mse": math.inf}, 0.0, math.nan
@@ -356,6 +483,18 @@ def train_bc(policy: TorchChunkingPolicy, obs: np.ndarray | ImageObsStore, actio
     elif resume:
         console.print(f"nothing to resume in {out}; starting at step 0")
 
+    train: _NormalizedWindows | _FrozenFeatureWindows
+    val: _NormalizedWindows | _FrozenFeatureWindows | None
+    if cfg.freeze_encoder:  # after a resume, whose encoder is the one saved (and frozen) too
+        centre, crops, states = _frame_features(policy, windows, cfg.frozen_crops, cfg.seed,
+                                                console)
+        train = _FrozenFeatureWindows(windows, train_rows, policy, crops, states, generator)
+        val = _FrozenFeatureWindows(windows, val_rows, policy, centre, states)
+    else:
+        train = _NormalizedWindows(windows, train_rows, policy)
+        val = _NormalizedWindows(windows, val_rows, policy)
+    if not len(val_eps):
+        val = None
     meta = {"arch": policy.arch, "policy_config": policy.config.to_dict(), "bc_config": asdict(cfg),
             "train_episodes": train_eps.tolist(), "val_episodes": val_eps.tolist(),
             **(run_info or {})}
@@ -386,10 +525,11 @@ def train_bc(policy: TorchChunkingPolicy, obs: np.ndarray | ImageObsStore, actio
             for group in optimizer.param_groups:
                 group["lr"] = lr
             index = torch.randint(len(train), (cfg.batch_size,), generator=generator)
-            obs_b, act_b = train.batch(index)
+            obs_b, act_b, features_b = train.batch(index)
             if cfg.obs_noise > 0:
                 obs_b = obs_b + cfg.obs_noise * torch.randn(obs_b.shape, generator=generator)
-            terms = policy.loss(obs_b, act_b)
+            with _pinned(policy, obs_b, features_b):
+                terms = policy.loss(obs_b, act_b)
             optimizer.zero_grad(set_to_none=True)
             terms["loss"].backward()
             optimizer.step()

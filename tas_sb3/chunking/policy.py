@@ -36,9 +36,10 @@ trained from scratch with the policy, random crops in training) followed by the 
 from __future__ import annotations
 
 import abc
+import contextlib
 import dataclasses
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -225,11 +226,25 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
         """Normalized ``[B, c, *obs_shape]`` -> ``[B, feature_dim]``: the flattened history, or
         each frame's image features followed by the frames' states."""
         if self._pinned is not None and self._pinned[0] is obs:
-            return self._pinned[1]   # computed once by predict_chunk_and_encode
+            return self._pinned[1]   # computed once elsewhere (see pinned_features)
         if self.image_encoder is None:
             return obs.flatten(1)
         images, state = self.layout.split(obs)
         return torch.cat([image_features(self.image_encoder, images), state.flatten(1)], dim=1)
+
+    @contextlib.contextmanager
+    def pinned_features(self, obs: torch.Tensor, features: torch.Tensor) -> Iterator[None]:
+        """Within it, :meth:`features` of this very ``obs`` tensor returns ``features``
+        without running the encoder: features computed once for several uses (one history
+        sampled ``n`` times, the chunk and ``encode`` of one step) or a frozen encoder's
+        features computed before training (``BCConfig.freeze_encoder``)."""
+        if len(features) != len(obs):
+            raise ValueError(f"pinned features have batch {len(features)}, obs {len(obs)}")
+        self._pinned = (obs, features)
+        try:
+            yield
+        finally:
+            self._pinned = None
 
     @property
     def encode(self) -> Callable[[Any], np.ndarray]:
@@ -257,11 +272,8 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
 
         def sample_once(obs_n: torch.Tensor) -> torch.Tensor:
             kept.append(self.features(obs_n))
-            self._pinned = (obs_n, kept[0])
-            try:
+            with self.pinned_features(obs_n, kept[0]):
                 return self.sample(obs_n)
-            finally:
-                self._pinned = None
 
         chunk_n = self._run_frozen(sample_once, obs)
         chunk = check_chunk(self.unnormalize_chunk(obs, chunk_n), obs.shape[0], self.horizon,
@@ -307,11 +319,8 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
 
         def sample_n(obs_n: torch.Tensor) -> torch.Tensor:
             repeated = obs_n.repeat_interleave(n, dim=0)
-            self._pinned = (repeated, self.features(obs_n).repeat_interleave(n, dim=0))
-            try:
+            with self.pinned_features(repeated, self.features(obs_n).repeat_interleave(n, dim=0)):
                 return self.sample(repeated)
-            finally:
-                self._pinned = None
 
         chunk_n = self._run_frozen(sample_n, obs)
         reference = None

@@ -83,9 +83,12 @@ class ImageEncoder(nn.Module):
         self.keypoints = SpatialSoftmax(side_h, side_w)
         self.out = nn.Linear(2 * c_in, out_dim)
 
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
+    def forward(self, images: torch.Tensor,
+                generator: torch.Generator | None = None) -> torch.Tensor:
+        """Features of ``images``; ``generator`` draws the random crops of training mode."""
         if self.crop_size is not None:
-            images = crop_images(images, self.crop_size, random=self.training)
+            images = crop_images(images, self.crop_size, random=self.training,
+                                 generator=generator)
         x = self.convs(images.permute(0, 3, 1, 2).contiguous())
         return self.out(self.keypoints(x))
 
