@@ -339,10 +339,12 @@ def test_env_renders_the_recorded_images():
 
 
 @pytest.mark.parametrize(("name", "horizon"), [("pusht-image-diffusion", 32),
-                                               ("pusht-image-vqbet", 8)])
+                                               ("pusht-image-vqbet", 8),
+                                               ("pusht-image-mlp", 32)])
 def test_shipped_image_bases_read_the_held_out_demonstrations(name, horizon):
     policy = load_chunking_policy(name)
-    assert policy.metadata["task"] == "pusht-image" and policy.is_stochastic
+    assert policy.metadata["task"] == "pusht-image"
+    assert policy.is_stochastic == (policy.arch != "mlp")
     assert policy.metadata["eval"]["open-loop"]["n_episodes"] >= 500
     assert policy.horizon == horizon and policy.obs_horizon == 2
     if not ZARR.exists():

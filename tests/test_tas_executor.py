@@ -173,11 +173,15 @@ def test_shipped_stochastic_base_selectors_load_and_play(name, base, k, horizon)
     assert all(e.success or e.length == 300 for e in result.episodes)
 
 
-def test_shipped_noise_mlp_selector_replays_its_episodes_exactly():
+@pytest.mark.parametrize("name, base", [
+    ("pusht-keypoints-mlp-noise-tas", "pusht-keypoints-mlp-noise"),
+    ("pusht-image-mlp-tas", "pusht-image-mlp"),
+])
+def test_shipped_mlp_selectors_replay_their_episodes_exactly(name, base):
     # A deterministic base and argmax selection: the same seeds give the same episodes, step
     # for step. (Across machines float differences may change a few: docs/reproduce.md.)
-    agent = tas_sb3.load_selector("pusht-keypoints-mlp-noise-tas")
-    assert agent.base.metadata["name"] == "pusht-keypoints-mlp-noise" and agent.k == 8
+    agent = tas_sb3.load_selector(name)
+    assert agent.base.metadata["name"] == base and agent.k == 8
     assert not agent.base.is_stochastic and agent.base.horizon == 32
 
     def play():
