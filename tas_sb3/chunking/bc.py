@@ -252,11 +252,8 @@ class _FrozenFeatureWindows:
             images = self.table[frames]
         features = torch.cat([images.flatten(1), self.states[frames].flatten(1)], dim=1)
         actions = self.windows.actions[self.windows.act_index[rows]].numpy()
-        if self.references is None:
-            targets = self.policy.action_normalizer.normalize(actions)
-        else:
-            targets = self.policy.offset_normalizer.normalize(
-                actions - self.references[rows.numpy()])
+        reference = None if self.references is None else self.references[rows.numpy()]
+        targets = self.policy.normalize_chunk_to(actions, reference)
         return torch.empty(len(rows), frames.shape[1], 0), torch.from_numpy(targets), features
 
 
@@ -275,8 +272,7 @@ def _frame_features(policy: TorchChunkingPolicy, windows: BCWindows, n_crops: in
     ``crops [N, n_crops, F]`` (random crops from a generator seeded with ``seed``) and the
     normalized states ``[N, S]``."""
     encoder, layout = policy.image_encoder, policy.layout
-    if encoder is None or layout is None:
-        raise ValueError("BCConfig.freeze_encoder: this run's policy reads no images")
+    assert encoder is not None and layout is not None  # _encoder_from checked it
     n = len(windows.obs)
     generator = torch.Generator().manual_seed(seed)
     centre = torch.empty(n, encoder.out.out_features)

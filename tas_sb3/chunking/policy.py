@@ -358,9 +358,15 @@ class TorchChunkingPolicy(nn.Module, abc.ABC):
 
     def normalize_chunk(self, obs_history: np.ndarray, chunk: np.ndarray) -> np.ndarray:
         """Env-unit chunks ``[B, l, A]`` -> the network's targets, given raw histories."""
+        reference = None if self.offset_normalizer is None else self._reference(obs_history)
+        return self.normalize_chunk_to(chunk, reference)
+
+    def normalize_chunk_to(self, chunk: np.ndarray, reference: np.ndarray | None) -> np.ndarray:
+        """:meth:`normalize_chunk` given the histories' references ``[B, 1, A]`` (the newest
+        ``relative_to_obs`` entries; ``None`` without ``relative_to_obs``) instead of them."""
         if self.offset_normalizer is None:
             return self.action_normalizer.normalize(chunk)
-        return self.offset_normalizer.normalize(chunk - self._reference(obs_history))
+        return self.offset_normalizer.normalize(chunk - reference)
 
     def unnormalize_chunk(self, obs_history: np.ndarray, chunk_n: np.ndarray) -> np.ndarray:
         """The network's output -> env-unit chunks ``[B, l, A]``, given raw histories."""
