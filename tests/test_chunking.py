@@ -321,8 +321,8 @@ def test_shipped_weak_policies_are_early_checkpoints_of_the_same_network():
     configs = {name: json.loads((root / name / "config.json").read_text())
                for name in available_checkpoints()}
     strong = {name: c for name, c in configs.items() if "weak" in c["metadata"]}
-    assert {"pusht-keypoints-diffusion", "pusht-image-diffusion",
-            "pusht-image-diffusion-16k"} <= set(strong)
+    assert {"pusht-keypoints-diffusion", "pusht-image-diffusion", "pusht-image-diffusion-16k",
+            "pusht-image-vqbet-frozen"} <= set(strong)
     for name, config in strong.items():
         weak = configs[config["metadata"]["weak"]]
         assert (weak["arch"], weak["config"]) == (config["arch"], config["config"]), name
