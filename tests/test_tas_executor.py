@@ -158,6 +158,7 @@ def test_load_selector_names_the_shipped_ones():
     ("pusht-image-diffusion-tas", "pusht-image-diffusion", 8, 32),
     ("pusht-image-diffusion-16k-tas", "pusht-image-diffusion-16k", 8, 32),
     ("pusht-image-vqbet-tas", "pusht-image-vqbet", 6, 8),
+    ("pusht-image-vqbet-frozen-tas", "pusht-image-vqbet-frozen", 6, 8),
 ])
 def test_shipped_stochastic_base_selectors_load_and_play(name, base, k, horizon):
     agent = tas_sb3.load_selector(name)
