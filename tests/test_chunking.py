@@ -15,6 +15,7 @@ from tas_sb3.chunking import (
     ARCHITECTURES,
     ChunkingPolicy,
     CVAEConfig,
+    CVAEPolicy,
     DiffusionConfig,
     MinMaxNormalizer,
     MLPConfig,
@@ -50,7 +51,8 @@ def make_policy(arch: str, seed: int = 0) -> TorchChunkingPolicy:
     torch.manual_seed(seed)
     obs_norm = MinMaxNormalizer(np.zeros(OBS_DIM), np.full(OBS_DIM, 10.0))
     act_norm = MinMaxNormalizer(np.zeros(ACTION_DIM), np.full(ACTION_DIM, 512.0))
-    return ARCHITECTURES[arch](SMALL[arch], obs_norm, act_norm)
+    # A copy: tests that switch a config field (sample_prior, ...) must not leak it.
+    return ARCHITECTURES[arch](dataclasses.replace(SMALL[arch]), obs_norm, act_norm)
 
 
 def tiny_demos() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -258,6 +260,65 @@ def test_bad_chunks_are_rejected():
         executor.act(np.zeros((1, 5)), [True])
 
 
+def learned_prior_cvae(kl_weight: float = 0.01, prior: str = "learned") -> CVAEPolicy:
+    torch.manual_seed(0)
+    config = dataclasses.replace(SMALL["cvae"], prior=prior, kl_weight=kl_weight)
+    return CVAEPolicy(config, MinMaxNormalizer(np.zeros(OBS_DIM), np.full(OBS_DIM, 10.0)),
+                      MinMaxNormalizer(np.zeros(ACTION_DIM), np.full(ACTION_DIM, 512.0)))
+
+
+def test_cvae_learned_prior_kl_is_the_kl_between_the_two_gaussians(tmp_path):
+    policy = learned_prior_cvae()
+    obs = torch.rand(16, 2, OBS_DIM) * 2 - 1
+    actions = torch.rand(16, 8, ACTION_DIM) * 2 - 1
+    features = policy.features(obs)
+    mu, logvar = policy.encoder(torch.cat([features, actions.flatten(1)], 1)).chunk(2, 1)
+    mu_p, logvar_p = policy.prior_net(features).chunk(2, 1)
+    expected = torch.distributions.kl_divergence(
+        torch.distributions.Normal(mu, (0.5 * logvar).exp()),
+        torch.distributions.Normal(mu_p, (0.5 * logvar_p).exp())).sum(1).mean()
+    torch.testing.assert_close(policy.loss(obs, actions)["kl"], expected)
+    # The mean chunk decodes the prior's mean; without sampling, so does predict_chunk.
+    policy.eval()
+    history = np.random.default_rng(0).uniform(0, 10, size=(4, 2, OBS_DIM))
+    policy.config.sample_prior = False
+    chunk = policy.predict_chunk(history)
+    with torch.inference_mode():
+        norm = torch.as_tensor(policy.obs_normalizer.normalize(history), dtype=torch.float32)
+        mean = policy.mean_chunk(norm).numpy()
+    np.testing.assert_allclose(policy.action_normalizer.normalize(chunk), mean, atol=1e-5)
+    loaded = load_chunking_policy(policy.save(tmp_path / "learned"))
+    assert loaded.config.prior == "learned"
+    np.testing.assert_array_equal(loaded.predict_chunk(history), chunk)
+
+
+def test_cvae_learned_prior_samples_both_modes_of_a_bimodal_chunk():
+    """Every observation is followed by a chunk of +0.5 or of -0.5, at random: a regressor (and
+    a CVAE whose latent collapsed) predicts their mean, 0; the learned prior's samples must land
+    on both modes."""
+    results = {}
+    for prior, kl_weight in (("learned", 0.01), ("standard", 10.0)):
+        policy = learned_prior_cvae(kl_weight, prior)
+        optimizer = torch.optim.Adam(policy.parameters(), lr=3e-3)
+        generator = torch.Generator().manual_seed(0)
+        for _ in range(600):
+            obs = torch.rand(64, 2, OBS_DIM, generator=generator) * 2 - 1
+            sign = torch.randint(0, 2, (64, 1, 1), generator=generator) * 2 - 1
+            loss = policy.loss(obs, 0.5 * sign * torch.ones(64, 8, ACTION_DIM))["loss"]
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        policy.eval()
+        torch.manual_seed(1)
+        with torch.inference_mode():
+            means = policy.sample(torch.zeros(400, 2, OBS_DIM)).mean(dim=(1, 2))
+        results[prior] = [(means > 0.25).float().mean().item(),
+                          (means < -0.25).float().mean().item()]
+    upper, lower = results["learned"]
+    assert 0.25 < upper < 0.75 and 0.25 < lower < 0.75 and upper + lower > 0.8, results
+    assert max(results["standard"]) < 0.05, results  # ACT's prior at weight 10: the mean
+
+
 def test_configs_are_validated():
     with pytest.raises(ValueError, match="horizon"):
         MLPConfig(horizon=0)
@@ -265,6 +326,8 @@ def test_configs_are_validated():
         MLPConfig(dropout=1.5)
     with pytest.raises(ValueError, match="latent_dim"):
         CVAEConfig(latent_dim=0)
+    with pytest.raises(ValueError, match="prior must be 'standard' or 'learned'"):
+        CVAEConfig(prior="gaussian")
     with pytest.raises(ValueError, match="unknown"):
         MLPConfig.from_dict({"hidden": 3})
 
