@@ -366,8 +366,8 @@ def test_corrupt_or_mismatched_checkpoint_is_a_clear_error(tmp_path):
 
 
 @pytest.mark.parametrize("name", ["pusht-keypoints-mlp", "pusht-keypoints-mlp-noise",
-                                  "pusht-keypoints-cvae", "pusht-keypoints-vqbet",
-                                  "pusht-keypoints-diffusion"])
+                                  "pusht-keypoints-cvae", "pusht-keypoints-cvae-learned-prior",
+                                  "pusht-keypoints-vqbet", "pusht-keypoints-diffusion"])
 def test_shipped_checkpoints_load_by_name(name):
     assert name in available_checkpoints()
     policy = load_chunking_policy(name)
@@ -384,7 +384,8 @@ def test_shipped_weak_policies_are_early_checkpoints_of_the_same_network():
     configs = {name: json.loads((root / name / "config.json").read_text())
                for name in available_checkpoints()}
     strong = {name: c for name, c in configs.items() if "weak" in c["metadata"]}
-    assert {"pusht-keypoints-diffusion", "pusht-image-diffusion", "pusht-image-diffusion-16k",
+    assert {"pusht-keypoints-diffusion", "pusht-keypoints-cvae-learned-prior",
+            "pusht-image-diffusion", "pusht-image-diffusion-16k",
             "pusht-image-vqbet-frozen"} <= set(strong)
     for name, config in strong.items():
         weak = configs[config["metadata"]["weak"]]
