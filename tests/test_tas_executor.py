@@ -154,6 +154,7 @@ def test_load_selector_names_the_shipped_ones():
     ("pusht-keypoints-vqbet-tas", "pusht-keypoints-vqbet", 6, 8),
     ("pusht-keypoints-cvae-tas", "pusht-keypoints-cvae", 8, 32),
     ("pusht-keypoints-cvae-tas-k16", "pusht-keypoints-cvae", 16, 32),
+    ("pusht-keypoints-cvae-learned-prior-tas", "pusht-keypoints-cvae-learned-prior", 8, 32),
     ("pusht-keypoints-diffusion-tas", "pusht-keypoints-diffusion", 8, 32),
     ("pusht-image-diffusion-tas", "pusht-image-diffusion", 8, 32),
     ("pusht-image-diffusion-16k-tas", "pusht-image-diffusion-16k", 8, 32),
