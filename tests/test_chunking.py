@@ -278,6 +278,12 @@ def test_cvae_learned_prior_kl_is_the_kl_between_the_two_gaussians(tmp_path):
         torch.distributions.Normal(mu, (0.5 * logvar).exp()),
         torch.distributions.Normal(mu_p, (0.5 * logvar_p).exp())).sum(1).mean()
     torch.testing.assert_close(policy.loss(obs, actions)["kl"], expected)
+    standard = learned_prior_cvae(prior="standard")
+    mu, logvar = standard.encoder(torch.cat([standard.features(obs), actions.flatten(1)],
+                                            1)).chunk(2, 1)
+    torch.testing.assert_close(standard.loss(obs, actions)["kl"], torch.distributions.kl_divergence(
+        torch.distributions.Normal(mu, (0.5 * logvar).exp()),
+        torch.distributions.Normal(0.0, 1.0)).sum(1).mean())
     # The mean chunk decodes the prior's mean; without sampling, so does predict_chunk.
     policy.eval()
     history = np.random.default_rng(0).uniform(0, 10, size=(4, 2, OBS_DIM))

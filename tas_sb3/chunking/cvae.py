@@ -101,10 +101,12 @@ class CVAEPolicy(TorchChunkingPolicy):
         mu, logvar = stats.chunk(2, dim=1)
         z = mu + torch.randn_like(mu) * (0.5 * logvar).exp()
         recon = regression_loss(self.decode(features, z), actions, self.config.loss)
-        # KL(N(mu, e^logvar) || N(mu_p, e^logvar_p)); with mu_p = logvar_p = 0 it is ACT's.
-        mu_p, logvar_p = self.prior_stats(features)
-        kl = 0.5 * (logvar_p - logvar + (logvar.exp() + (mu - mu_p).pow(2)) / logvar_p.exp()
-                    - 1.0).sum(dim=1).mean()
+        if self.prior_net is None:  # KL(q || N(0, I)), ACT's (as computed before p(z | obs))
+            kl = 0.5 * (mu.pow(2) + logvar.exp() - 1.0 - logvar).sum(dim=1).mean()
+        else:  # KL(N(mu, e^logvar) || N(mu_p, e^logvar_p))
+            mu_p, logvar_p = self.prior_stats(features)
+            kl = 0.5 * (logvar_p - logvar + (logvar.exp() + (mu - mu_p).pow(2))
+                        / logvar_p.exp() - 1.0).sum(dim=1).mean()
         return {"loss": recon + self.config.kl_weight * kl, "recon": recon, "kl": kl}
 
     def mean_chunk(self, obs: torch.Tensor) -> torch.Tensor:
