@@ -15,7 +15,6 @@ from tas_sb3.chunking import (
     ARCHITECTURES,
     ChunkingPolicy,
     CVAEConfig,
-    CVAEPolicy,
     DiffusionConfig,
     MinMaxNormalizer,
     MLPConfig,
@@ -47,12 +46,13 @@ OVERFIT = {"mlp": (1500, 0.01), "cvae": (1500, 0.01), "diffusion": (600, 0.04),
            "vqbet": (1500, 0.02)}
 
 
-def make_policy(arch: str, seed: int = 0) -> TorchChunkingPolicy:
+def make_policy(arch: str, seed: int = 0, **overrides) -> TorchChunkingPolicy:
+    """The SMALL policy of ``arch``, with config fields replaced by ``overrides``."""
     torch.manual_seed(seed)
     obs_norm = MinMaxNormalizer(np.zeros(OBS_DIM), np.full(OBS_DIM, 10.0))
     act_norm = MinMaxNormalizer(np.zeros(ACTION_DIM), np.full(ACTION_DIM, 512.0))
     # A copy: tests that switch a config field (sample_prior, ...) must not leak it.
-    return ARCHITECTURES[arch](dataclasses.replace(SMALL[arch]), obs_norm, act_norm)
+    return ARCHITECTURES[arch](dataclasses.replace(SMALL[arch], **overrides), obs_norm, act_norm)
 
 
 def tiny_demos() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -260,15 +260,8 @@ def test_bad_chunks_are_rejected():
         executor.act(np.zeros((1, 5)), [True])
 
 
-def learned_prior_cvae(kl_weight: float = 0.01, prior: str = "learned") -> CVAEPolicy:
-    torch.manual_seed(0)
-    config = dataclasses.replace(SMALL["cvae"], prior=prior, kl_weight=kl_weight)
-    return CVAEPolicy(config, MinMaxNormalizer(np.zeros(OBS_DIM), np.full(OBS_DIM, 10.0)),
-                      MinMaxNormalizer(np.zeros(ACTION_DIM), np.full(ACTION_DIM, 512.0)))
-
-
 def test_cvae_learned_prior_kl_is_the_kl_between_the_two_gaussians(tmp_path):
-    policy = learned_prior_cvae()
+    policy = make_policy("cvae", prior="learned", kl_weight=0.01)
     obs = torch.rand(16, 2, OBS_DIM) * 2 - 1
     actions = torch.rand(16, 8, ACTION_DIM) * 2 - 1
     features = policy.features(obs)
@@ -278,7 +271,7 @@ def test_cvae_learned_prior_kl_is_the_kl_between_the_two_gaussians(tmp_path):
         torch.distributions.Normal(mu, (0.5 * logvar).exp()),
         torch.distributions.Normal(mu_p, (0.5 * logvar_p).exp())).sum(1).mean()
     torch.testing.assert_close(policy.loss(obs, actions)["kl"], expected)
-    standard = learned_prior_cvae(prior="standard")
+    standard = make_policy("cvae", prior="standard", kl_weight=0.01)
     mu, logvar = standard.encoder(torch.cat([standard.features(obs), actions.flatten(1)],
                                             1)).chunk(2, 1)
     torch.testing.assert_close(standard.loss(obs, actions)["kl"], torch.distributions.kl_divergence(
@@ -304,7 +297,7 @@ def test_cvae_learned_prior_samples_both_modes_of_a_bimodal_chunk():
     on both modes."""
     results = {}
     for prior, kl_weight in (("learned", 0.01), ("standard", 10.0)):
-        policy = learned_prior_cvae(kl_weight, prior)
+        policy = make_policy("cvae", prior=prior, kl_weight=kl_weight)
         optimizer = torch.optim.Adam(policy.parameters(), lr=3e-3)
         generator = torch.Generator().manual_seed(0)
         for _ in range(600):
