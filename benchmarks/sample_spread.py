@@ -1,7 +1,7 @@
 """How far a stochastic base's samples for one observation lie apart: is its randomness used?
 
-    .venv/bin/python benchmarks/sample_spread.py pusht-keypoints-cvae \
-        pusht-keypoints-cvae-learned-prior
+    .venv/bin/python benchmarks/sample_spread.py pusht-keypoints-cvae-standard-prior \
+        pusht-keypoints-cvae
 
 For each base: ``--samples`` chunks for each of the start states of ``--episodes`` PushT
 episodes (seeds ``--seed`` …, the observation history repeating the first observation, as at

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+import tas_sb3
 from tas_sb3 import load_chunking_policy
 from tas_sb3.chunking import (
     ARCHITECTURES,
@@ -365,7 +366,7 @@ def test_corrupt_or_mismatched_checkpoint_is_a_clear_error(tmp_path):
 
 
 @pytest.mark.parametrize("name", ["pusht-keypoints-mlp", "pusht-keypoints-mlp-noise",
-                                  "pusht-keypoints-cvae", "pusht-keypoints-cvae-learned-prior",
+                                  "pusht-keypoints-cvae-standard-prior", "pusht-keypoints-cvae",
                                   "pusht-keypoints-vqbet", "pusht-keypoints-diffusion"])
 def test_shipped_checkpoints_load_by_name(name):
     assert name in available_checkpoints()
@@ -376,6 +377,22 @@ def test_shipped_checkpoints_load_by_name(name):
     assert chunk.shape == (3, policy.horizon, 2) and policy.horizon in (8, 32)
 
 
+def test_a_retired_shipped_name_says_what_it_was_renamed():
+    from tas_sb3.chunking.policy import RENAMED
+    from tas_sb3.tas.agent import available_selectors
+
+    selectors = set(available_selectors())
+    for old, new in RENAMED.items():
+        assert old not in available_checkpoints() and old not in selectors
+        assert new in (selectors if new.endswith("-tas") else available_checkpoints()), new
+        load = tas_sb3.load_selector if new.endswith("-tas") else load_chunking_policy
+        with pytest.raises(FileNotFoundError, match=f"renamed '{new}'"):
+            load(old)
+    with pytest.raises(FileNotFoundError) as unknown:
+        load_chunking_policy("pusht-keypoints-nope")
+    assert "renamed" not in str(unknown.value)
+
+
 def test_shipped_weak_policies_are_early_checkpoints_of_the_same_network():
     # BID's default weak policy (tas-sb3 eval reads metadata["weak"]): a shipped checkpoint of
     # the same architecture and config, from far earlier in training.
@@ -383,9 +400,9 @@ def test_shipped_weak_policies_are_early_checkpoints_of_the_same_network():
     configs = {name: json.loads((root / name / "config.json").read_text())
                for name in available_checkpoints()}
     strong = {name: c for name, c in configs.items() if "weak" in c["metadata"]}
-    assert {"pusht-keypoints-diffusion", "pusht-keypoints-cvae-learned-prior",
+    assert {"pusht-keypoints-diffusion", "pusht-keypoints-cvae",
             "pusht-image-diffusion", "pusht-image-diffusion-16k",
-            "pusht-image-vqbet-frozen"} <= set(strong)
+            "pusht-image-vqbet"} <= set(strong)
     for name, config in strong.items():
         weak = configs[config["metadata"]["weak"]]
         assert (weak["arch"], weak["config"]) == (config["arch"], config["config"]), name

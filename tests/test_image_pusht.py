@@ -339,9 +339,9 @@ def test_env_renders_the_recorded_images():
 
 
 @pytest.mark.parametrize(("name", "horizon"), [("pusht-image-diffusion", 32),
-                                               ("pusht-image-vqbet", 8),
+                                               ("pusht-image-vqbet-e2e", 8),
                                                ("pusht-image-mlp", 32),
-                                               ("pusht-image-vqbet-frozen", 8)])
+                                               ("pusht-image-vqbet", 8)])
 def test_shipped_image_bases_read_the_held_out_demonstrations(name, horizon):
     policy = load_chunking_policy(name)
     assert policy.metadata["task"] == "pusht-image"

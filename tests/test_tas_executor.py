@@ -152,14 +152,14 @@ def test_load_selector_names_the_shipped_ones():
 
 @pytest.mark.parametrize("name, base, k, horizon", [
     ("pusht-keypoints-vqbet-tas", "pusht-keypoints-vqbet", 6, 8),
+    ("pusht-keypoints-cvae-standard-prior-tas", "pusht-keypoints-cvae-standard-prior", 8, 32),
+    ("pusht-keypoints-cvae-standard-prior-tas-k16", "pusht-keypoints-cvae-standard-prior", 16, 32),
     ("pusht-keypoints-cvae-tas", "pusht-keypoints-cvae", 8, 32),
-    ("pusht-keypoints-cvae-tas-k16", "pusht-keypoints-cvae", 16, 32),
-    ("pusht-keypoints-cvae-learned-prior-tas", "pusht-keypoints-cvae-learned-prior", 8, 32),
     ("pusht-keypoints-diffusion-tas", "pusht-keypoints-diffusion", 8, 32),
     ("pusht-image-diffusion-tas", "pusht-image-diffusion", 8, 32),
     ("pusht-image-diffusion-16k-tas", "pusht-image-diffusion-16k", 8, 32),
+    ("pusht-image-vqbet-e2e-tas", "pusht-image-vqbet-e2e", 6, 8),
     ("pusht-image-vqbet-tas", "pusht-image-vqbet", 6, 8),
-    ("pusht-image-vqbet-frozen-tas", "pusht-image-vqbet-frozen", 6, 8),
 ])
 def test_shipped_stochastic_base_selectors_load_and_play(name, base, k, horizon):
     agent = tas_sb3.load_selector(name)

@@ -58,11 +58,13 @@ from tas_sb3.data.image_obs import ImageObsLayout, ImageObsStore
 __all__ = [
     "ARCHITECTURES",
     "CHECKPOINT_FORMAT",
+    "RENAMED",
     "ChunkingConfig",
     "TorchChunkingPolicy",
     "available_checkpoints",
     "fit_obs_normalizer",
     "load_chunking_policy",
+    "renamed_hint",
 ]
 
 CHECKPOINT_FORMAT = "tas_sb3.chunking/1"
@@ -534,6 +536,20 @@ def _load_checkpoint(path: Path) -> TorchChunkingPolicy:
     return policy
 
 
+RENAMED: dict[str, str] = {
+    f"{old}{suffix}": f"{new}{suffix}"
+    for old, new in (("pusht-keypoints-cvae-learned-prior", "pusht-keypoints-cvae"),
+                     ("pusht-image-vqbet-frozen", "pusht-image-vqbet"))
+    for suffix in ("", "-early", "-tas")}
+"""Retired shipped names (bases and selectors) -> the current ones (docs/models.md, "Names")."""
+
+
+def renamed_hint(name: str | Path) -> str:
+    """" (renamed: use '<new>')" for a retired shipped name, else ""."""
+    new = RENAMED.get(str(name))
+    return f" ({str(name)!r} was renamed {new!r}: docs/models.md, 'Names')" if new else ""
+
+
 def _shipped_root() -> Path:
     return Path(str(resources.files("tas_sb3").joinpath("assets", "checkpoints")))
 
@@ -558,4 +574,5 @@ def load_chunking_policy(name_or_path: str | Path) -> TorchChunkingPolicy:
     if isinstance(name_or_path, str) and (shipped / CONFIG_FILE).is_file():
         return _load_checkpoint(shipped)
     raise FileNotFoundError(f"no checkpoint folder {str(name_or_path)!r} and no shipped "
-                            f"checkpoint of that name; shipped: {available_checkpoints()}")
+                            f"checkpoint of that name{renamed_hint(name_or_path)}; shipped: "
+                            f"{available_checkpoints()}")

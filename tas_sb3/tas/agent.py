@@ -25,6 +25,7 @@ import gymnasium as gym
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecEnv
 
+from tas_sb3.chunking.policy import renamed_hint
 from tas_sb3.executors.tas import TASExecutor
 from tas_sb3.tas.train import (
     METHOD_LABELS,
@@ -105,7 +106,8 @@ def load_selector(name_or_run_folder: str | Path) -> TASAgent:
         folder = _shipped_root() / str(name_or_run_folder)
         if not folder.is_dir():
             raise FileNotFoundError(f"no run folder {str(name_or_run_folder)!r} and no shipped "
-                                    f"selector of that name; shipped: {available_selectors()}")
+                                    f"selector of that name{renamed_hint(name_or_run_folder)}; "
+                                    f"shipped: {available_selectors()}")
     config = TASTrainConfig.load(folder)
     model_path = folder / "model.zip"
     if not model_path.is_file():
