@@ -545,7 +545,7 @@ RENAMED: dict[str, str] = {
 
 
 def renamed_hint(name: str | Path) -> str:
-    """" (renamed: use '<new>')" for a retired shipped name, else ""."""
+    """The clause a not-found error adds for a retired shipped name, else ``""``."""
     new = RENAMED.get(str(name))
     return f" ({str(name)!r} was renamed {new!r}: docs/models.md, 'Names')" if new else ""
 

@@ -2,7 +2,7 @@
 
 Example::
 
-    tas-sb3 eval --policy pusht-keypoints-cvae-standard-prior \\
+    tas-sb3 eval --policy pusht-keypoints-cvae \\
         --executors open-loop closed-loop ema bid-o bid-c tas \\
         --selector runs/tas/my-cvae-run --episodes 500 --out runs/eval/cvae
 
