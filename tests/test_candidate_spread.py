@@ -1,21 +1,14 @@
 """``benchmarks/candidate_spread.py`` measures how far apart TAS's candidates lie."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
+from conftest import load_benchmark
 
 import tas_sb3
 from tas_sb3.evaluation import evaluate
 
-SCRIPT = Path(__file__).parents[1] / "benchmarks" / "candidate_spread.py"
-
 
 def _script():
-    spec = importlib.util.spec_from_file_location("candidate_spread", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("candidate_spread")
 
 
 def test_spread_is_the_mean_distance_of_the_valid_candidates_from_their_mean():

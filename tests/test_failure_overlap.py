@@ -1,19 +1,14 @@
 """``benchmarks/failure_overlap.py`` counts shared failures of evaluations on the same seeds."""
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
-
-SCRIPT = Path(__file__).parents[1] / "benchmarks" / "failure_overlap.py"
+from conftest import load_benchmark
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("failure_overlap", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("failure_overlap")
 
 
 def _write(folder: Path, successes: list[bool]) -> Path:
