@@ -296,6 +296,8 @@ def render(snapshot: Path, out: Path, figures: Path, intro: str = "") -> str:
               "protocol": "PPO rollouts per update, PushT + {col} (the paper's §V protocol)",
               "discount": "PPO discount γ, PushT + {col} (ResiP's γ = 0.999, whose protocol the "
                           "paper follows)",
+              "reward": "Training reward, PushT + {col} (the paper's sparse success reward, or "
+                        "with potential-based coverage shaping)",
               "inputs": "Selector inputs, PushT + {col} (not in the paper)",
               "residual": "Residual RL, {col} — paper Fig. 7",
               "mujoco": "MuJoCo {col} ({analogue}) — paper Tables III–IV"}
