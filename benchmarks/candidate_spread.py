@@ -58,6 +58,11 @@ def rollout_spreads(name: str, episodes: int, seed: int) -> tuple[list[np.ndarra
     return [np.asarray(s) for s in spreads], success
 
 
+def mean(x: np.ndarray) -> float:
+    """The mean of ``x``; NaN when it is empty (no failed episodes, say)."""
+    return float(x.mean()) if len(x) else float("nan")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("selectors", nargs="+", help="shipped selector names or run folders")
@@ -70,11 +75,7 @@ def main(argv: list[str] | None = None) -> None:
     for name in args.selectors:
         per_episode, success = rollout_spreads(name, args.episodes, args.seed)
         by_step = np.concatenate(per_episode)
-        won = np.concatenate([np.full(len(s), w) for s, w in zip(per_episode, success,
-                                                                    strict=True)])
-        def mean(x: np.ndarray) -> float:
-            return float(x.mean()) if len(x) else float("nan")
-
+        won = np.repeat(success, [len(s) for s in per_episode])
         print(f"{name}: success {success.mean():.1%}; spread {mean(by_step):.2f} px (median "
               f"{np.median(by_step):.2f}) over {len(by_step)} steps, {mean(by_step[won]):.2f} "
               f"in successful episodes and {mean(by_step[~won]):.2f} in failed ones; within 1 "
