@@ -298,6 +298,8 @@ def render(snapshot: Path, out: Path, figures: Path, intro: str = "") -> str:
                           "paper follows)",
               "reward": "Training reward, PushT + {col} (the paper's sparse success reward, or "
                         "with potential-based coverage shaping)",
+              "exploration": "PPO exploration, PushT + {col}: entropy bonus and selector "
+                             "temperature τ (not in the paper)",
               "inputs": "Selector inputs, PushT + {col} (not in the paper)",
               "residual": "Residual RL, {col} — paper Fig. 7",
               "mujoco": "MuJoCo {col} ({analogue}) — paper Tables III–IV"}
